@@ -13,3 +13,5 @@ evaluation and policy export) and ``cli`` (the ``trainer`` command). Tensors are
 batched torch tensors; every component takes its device explicitly and keeps
 no global state.
 """
+
+import motionkit as _motionkit  # noqa: F401,E402  (sets the headless OpenGL default before MuJoCo loads)

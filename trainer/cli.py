@@ -3,10 +3,12 @@
     trainer fit DATASET.h5 --robot ROBOT [--config FILE|NAME] [--set section.key=value ...]
                 [--envs N] [--iterations N] [--device cpu|cuda] [--seed S] [--out runs/NAME]
                 [--resume] [--force]
-    trainer rollout RUN_OR_CHECKPOINT DATASET.h5 [--envs N] [--steps N] [--stochastic] [--rrd FILE] [--force]
+    trainer rollout RUN_OR_CHECKPOINT DATASET.h5 [--envs N] [--steps N] [--stochastic] [--rrd FILE]
+                [--png FILE [--png-every N]] [--force]
     trainer eval RUN_OR_CHECKPOINT [...] [--episodes N] [--dr] [--skills NAME ...] [--dataset DATASET.h5] [--out DIR]
     trainer eval RUN_OR_CHECKPOINT --schedule FILE.toml [--dr] [--out DIR] [--rrd FILE]
     trainer export RUN_OR_CHECKPOINT --format onnx|torchscript [--out FILE] [--force]
+    trainer plot RUN [RUN ...] --out FILE.png [--label NAME ...] [--smooth N] [--force]
 
 Exit status: 0 done; 2 a user error (bad dataset, config, arguments), one line
 on stderr; 3 training stopped on non-finite physics or losses (the last good
@@ -117,7 +119,8 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     from trainer.fit import rollout_stats
 
     st = rollout_stats(args.checkpoint, args.dataset, num_envs=args.envs, steps=args.steps,
-                       deterministic=not args.stochastic, seed=args.seed, rrd=args.rrd, force=args.force)
+                       deterministic=not args.stochastic, seed=args.seed, rrd=args.rrd, png=args.png,
+                       png_every=args.png_every, force=args.force)
     t = Table(title=f"policy rollout: iteration {st['iteration']}, {args.envs} envs x {args.steps} steps"
                     f" ({'stochastic' if args.stochastic else 'mean action'})")
     for col in ("skill", "episodes", "mean ep. length", "fall rate", "vx [m/s]", "vx target", "task r", "style r"):
@@ -128,6 +131,16 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     Console(width=140).print(t)
     if "rrd" in st:
         print(f"wrote {st['rrd']} ({st['rrd_frames']} frames of env 0)")
+    if "png" in st:
+        print(f"wrote {st['png']} (contact sheet of env 0: frames, stance phases, forward velocity)")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from trainer.plots import plot_runs
+
+    out = plot_runs(args.runs, args.out, labels=args.label, smooth=args.smooth, force=args.force)
+    print(f"wrote {out}")
     return 0
 
 
@@ -158,8 +171,19 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, default=123)
     r.add_argument("--rrd", default=None, metavar="FILE",
                    help="also write a rerun recording of the first env's trajectory (open with `rerun FILE`)")
-    r.add_argument("--force", action="store_true", help="overwrite an existing --rrd file")
+    r.add_argument("--png", default=None, metavar="FILE",
+                   help="also write a PNG contact sheet of the first env (rendered frames, gait diagram, velocity)")
+    r.add_argument("--png-every", type=int, default=10, metavar="N", help="a frame every N control steps (default 10)")
+    r.add_argument("--force", action="store_true", help="overwrite an existing --rrd/--png file")
     r.set_defaults(func=cmd_rollout)
+
+    pl = sub.add_parser("plot", help="learning curves (episode length, task/style reward, discriminator) over wall time")
+    pl.add_argument("runs", nargs="+", help="run directories (or log.jsonl files)")
+    pl.add_argument("--out", required=True, help="PNG file to write")
+    pl.add_argument("--label", action="append", default=None, help="legend label per run (repeat, in order)")
+    pl.add_argument("--smooth", type=int, default=20, help="moving average over N iterations (default 20)")
+    pl.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    pl.set_defaults(func=cmd_plot)
 
     from trainer.commands_eval import add_eval_parser, add_export_parser
 

@@ -55,9 +55,10 @@ from motionkit.dataset import AmpDataset, AmpLoader, read_dataset
 from motionkit.errors import ConfigError, MotionkitError, SchemaError
 from motionkit.features import FeatureSpec
 from motionkit.robot import RobotSpec
-from trainer import checkpoint
+from trainer import checkpoint, distributed
 from trainer.amp import AMPTrainer
 from trainer.config import TrainConfig
+from trainer.distributed import DistContext
 from trainer.env import TRACKING_TERMS, LocomotionEnv, PhysicsError
 from trainer.networks import ActorCritic
 from trainer.ppo import PPO, PolicyStep
@@ -122,6 +123,13 @@ class Trainer:
     """Builds env, actor-critic, PPO and AMP from a configuration and runs the loop.
 
     ``out_dir=None`` runs in memory (no logs, no checkpoints).
+
+    ``parallel`` (from :func:`trainer.distributed.init`) makes this process one
+    rank of a data-parallel job: it runs its own ``env.num_envs`` environments
+    on ``parallel.device`` with seeds ``train.seed + SEED_STRIDE * rank``, and
+    PPO and the discriminator average their gradients (and merge their
+    normalisers) over the ranks. Only rank 0 writes ``out_dir``; the logged
+    statistics are reduced over the ranks (means; samples/s summed).
     """
 
     def __init__(
@@ -132,17 +140,20 @@ class Trainer:
         out_dir: str | Path | None = None,
         *,
         log: Callable[[str], None] | None = None,
+        parallel: DistContext | None = None,
     ) -> None:
         self.cfg = cfg
+        self.parallel = parallel or DistContext(device=torch.device(cfg.train.device))
         self.robot = robot if isinstance(robot, RobotSpec) else RobotSpec.load(robot)
         self.ds = dataset if isinstance(dataset, AmpDataset) else load_dataset(dataset, self.robot)
         self.dataset_path = None if isinstance(dataset, AmpDataset) else str(Path(dataset).resolve())
-        self.out_dir = None if out_dir is None else Path(out_dir)
+        self.out_dir = None if out_dir is None or not self.parallel.is_main else Path(out_dir)
         self.log = log or (lambda msg: None)
         t = cfg.train
+        seed = distributed.rank_seed(t.seed, self.parallel.rank)  # = t.seed on rank 0 / in one process
         torch.set_num_threads(max(1, t.torch_threads))
-        torch.manual_seed(t.seed)
-        self.device = torch.device(t.device)
+        torch.manual_seed(seed)
+        self.device = self.parallel.device if self.parallel.enabled else torch.device(t.device)
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise ConfigError("--device cuda: this torch build has no CUDA device")
 
@@ -162,19 +173,20 @@ class Trainer:
         if self.disc_conditioned and S < 2 and cfg.amp.mismatched_negatives:
             raise ConfigError("amp.mismatched_negatives needs a dataset with at least two skills")
         # separate streams: reference windows for D, reference states for RSI
-        self.ref_loader = AmpLoader(ds, seed=t.seed + 1)
-        self.rsi_loader = AmpLoader(ds, seed=t.seed + 2)
+        self.ref_loader = AmpLoader(ds, seed=seed + 1)
+        self.rsi_loader = AmpLoader(ds, seed=seed + 2)
         self.env = LocomotionEnv(
             self.robot, cfg.env, features=ds.layout.names, amp_history=ds.history, num_skills=S,
             skills=self.skill_ids, skill_obs=t.mode != "ss",
             reference=self.rsi_loader if cfg.env.rsi_prob > 0 or cfg.env.reference_tracking else None,
-            domain_rand=cfg.domain_rand, seed=t.seed + 3, device=self.device,
+            domain_rand=cfg.domain_rand, seed=seed + 3, device=self.device,
         )
         env = self.env
         self.hd = ds.history * ds.feature_dim
         self.actor_critic = ActorCritic(env.obs_dim, env.value_obs_dim, env.num_actions, cfg.policy)
-        self.ppo = PPO(self.actor_critic, env.num_envs, cfg.ppo, self.device)
-        self.amp = AMPTrainer(self.hd, S if self.disc_conditioned else 0, cfg.amp, self.device)
+        self.ppo = PPO(self.actor_critic, env.num_envs, cfg.ppo, self.device, parallel=self.parallel)
+        self.amp = AMPTrainer(self.hd, S if self.disc_conditioned else 0, cfg.amp, self.device,
+                              parallel=self.parallel)
         self.disc_updates = t.disc_updates or cfg.ppo.num_learning_epochs * cfg.ppo.num_mini_batches
         T, N = cfg.ppo.num_steps_per_env, env.num_envs
         self.amp_rollout = torch.zeros(T, N, env.amp_obs_dim, device=self.device)
@@ -502,6 +514,8 @@ def rollout_stats(
     seed: int = 123,
     rsi_prob: float = 0.0,
     rrd: str | Path | None = None,
+    png: str | Path | None = None,
+    png_every: int = 10,
     force: bool = False,
 ) -> dict[str, Any]:
     """Run a checkpoint's policy (mean action by default) for ``steps`` control steps; summary per skill.
@@ -527,11 +541,12 @@ def rollout_stats(
     env.always_terminal_value_obs = True
     obs, _ = env.reset()
     recorder = None
-    if rrd is not None:
+    if rrd is not None or png is not None:
         from trainer.record import RolloutRecorder
 
-        if Path(rrd).exists() and not force:
-            raise MotionkitError("output exists; use --force to overwrite", rrd)
+        for out in (rrd, png):
+            if out is not None and Path(out).exists() and not force:
+                raise MotionkitError("output exists; use --force to overwrite", out)
         recorder = RolloutRecorder(env, 0)
         recorder.sample()
     names = tr.ds.skill_names
@@ -575,7 +590,10 @@ def rollout_stats(
     total = {k: sum((acc[s][k] for s in acc), [] if isinstance(acc[0][k], list) else 0) for k in acc[0]}
     out = {"iteration": ck["iteration"], "skills": {names[s]: summary(acc[s]) for s in acc},
            "all": summary(total)}
-    if recorder is not None:
+    if recorder is not None and rrd is not None:
         out["rrd"] = str(recorder.write(rrd, force=force))
         out["rrd_frames"] = recorder.num_frames
+    if recorder is not None and png is not None:
+        out["png"] = str(recorder.write_png(png, every=png_every, force=force,
+                                            title=f"{env.robot.name}, iteration {ck['iteration']}, env 0"))
     return out

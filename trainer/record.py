@@ -51,6 +51,7 @@ class RolloutRecorder:
         self.contact: list[np.ndarray] = []
         self.base_vel: list[np.ndarray] = []
         self.target_vel: list[np.ndarray] = []
+        self.scene_qpos: list[np.ndarray] = []  # the env model's own layout, for rendering
 
     def sample(self) -> None:
         env, i = self.env, self.i
@@ -60,6 +61,7 @@ class RolloutRecorder:
         c, s = np.cos(yaw), np.sin(yaw)
         v = env._qvel[i, env.root_dof:env.root_dof + 2]
         self.qpos.append(qpos[self._qidx].copy())
+        self.scene_qpos.append(qpos.copy())
         self.contact.append(env.contact_flags()["feet"][i] > 0)
         self.base_vel.append(np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1]]))
         self.target_vel.append(env.target_vel[i].copy())
@@ -85,3 +87,16 @@ class RolloutRecorder:
                         scalars={"base_velocity": (["vx", "vy", "target vx", "target vy"], vel),
                                  "feet_contact": (["left", "right"], np.array(self.contact, dtype=float))})
         return write_rrd([item], path, force=force)
+
+    def write_png(self, path: str | Path, *, every: int = 10, cols: int = 6, title: str = "",
+                  force: bool = False) -> Path:
+        """Contact sheet of the recording (:func:`trainer.render.write_contact_sheet`): frames, stance, velocity."""
+        from trainer.render import write_contact_sheet
+
+        if not self.qpos:
+            raise ValueError("nothing recorded")
+        vel, target = np.array(self.base_vel), np.array(self.target_vel)
+        return write_contact_sheet(
+            path, self.env.model, np.array(self.scene_qpos), self.env.root_body, self.env.control_dt,
+            contacts=np.array(self.contact), foot_names=tuple(self.env.robot.feet), velocity=vel[:, 0],
+            target_velocity=target[:, 0], every=every, cols=cols, title=title or f"{self.env.robot.name} rollout", force=force)

@@ -1,0 +1,114 @@
+"""PNG pictures: rendered rollout frames (trainer.render, `trainer rollout --png`) and learning curves (`trainer plot`)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_record import run  # noqa: E402,F401  (module fixture: a 1-iteration BHL run on a synthetic dataset)
+
+from motionkit.errors import MotionkitError  # noqa: E402
+from motionkit.robot import RobotSpec  # noqa: E402
+from trainer.cli import main  # noqa: E402
+from trainer.env import build_model  # noqa: E402
+from trainer.plots import plot_runs, read_log  # noqa: E402
+from trainer.render import CameraSettings, render_frames  # noqa: E402
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    head = path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n", "not a PNG file"
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
+@pytest.fixture(scope="module")
+def bhl_model():
+    spec = RobotSpec.load("bhl")
+    model, _ = build_model(spec)
+    return spec, model
+
+
+def _renders(model, qpos, body):
+    try:
+        return render_frames(model, qpos, body, CameraSettings(width=160, height=120))
+    except MotionkitError as e:  # no OpenGL context on this machine (no EGL/OSMesa library)
+        pytest.skip(str(e))
+
+
+def test_render_frames_show_the_robot_and_follow_it(bhl_model):
+    spec, model = bhl_model
+    body = model.body(spec.root_body).id
+    q0 = model.qpos0.copy()
+    q0[2] = 0.8  # the root a little above its nominal height: stands in the air, fully in view
+    moved = q0.copy()
+    moved[0] += 3.0  # 3 m forward: the tracking camera follows, the robot stays in the picture
+    bent = q0.copy()
+    jadr = model.jnt_qposadr[1:]  # first hinge joints after the free root
+    bent[jadr[:4]] += 0.6
+    imgs = _renders(model, np.stack([q0, moved, bent]), body)
+    assert [im.shape for im in imgs] == [(120, 160, 3)] * 3
+    assert all(im.dtype == np.uint8 and im.std() > 10 for im in imgs)  # not a blank frame
+    centre = (slice(30, 90), slice(50, 110))
+    # the robot (dark grey) is in the middle of every frame, followed by the camera
+    for im in imgs:
+        patch = im[centre].astype(float)
+        assert (patch.max(axis=2) - patch.min(axis=2) < 12).mean() > 0.05, "no grey robot pixels in the centre"
+    diff_bent = np.abs(imgs[0][centre].astype(int) - imgs[2][centre].astype(int)).mean()
+    assert diff_bent > 1.0, "bending the joints must change the picture"
+
+
+def test_rollout_png_contact_sheet(run, tmp_path, capsys):  # noqa: F811
+    out = tmp_path / "sheet.png"
+    code = main(["rollout", str(run / "run"), str(run / "bhl.h5"), "--envs", "2", "--steps", "20",
+                 "--png", str(out), "--png-every", "5"])
+    if code != 0 and "cannot render" in capsys.readouterr().err:
+        pytest.skip("no OpenGL context")
+    assert code == 0
+    assert "contact sheet" in capsys.readouterr().out
+    w, h = _png_size(out)
+    assert w > 400 and h > 200
+    # an existing file is refused, nothing else written
+    assert main(["rollout", str(run / "run"), str(run / "bhl.h5"), "--envs", "2", "--steps", "2",
+                 "--png", str(out)]) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sheet.png"]
+
+
+def _write_log(path: Path, n: int) -> None:
+    rows = [{"iteration": i, "wall_s": 2.0 * i, "samples_per_s": 3000.0, "episode_length": 10.0 + i,
+             "task_reward": 0.1 + 0.01 * i, "style_reward": 0.7 - 0.01 * i, "d_reference": 0.1 * i / n,
+             "d_policy": -0.1 * i / n, "disc_acc_reference": 0.9, "disc_acc_policy": None} for i in range(n)]
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def test_plot_runs_writes_png_and_refuses_overwrite(tmp_path):
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        _write_log(tmp_path / name / "log.jsonl", 40)
+    out = tmp_path / "curves.png"
+    assert main(["plot", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(out), "--label", "A",
+                 "--label", "B"]) == 0
+    w, h = _png_size(out)
+    assert w > 800 and h > 400
+    before = out.read_bytes()
+    assert main(["plot", str(tmp_path / "a"), "--out", str(out)]) == 2
+    assert out.read_bytes() == before
+    assert plot_runs([tmp_path / "a"], out, force=True) == out
+
+
+def test_plot_bad_logs(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    assert main(["plot", str(tmp_path / "empty"), "--out", str(tmp_path / "x.png")]) == 2
+    assert "no training log" in capsys.readouterr().err
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    _write_log(bad / "log.jsonl", 3)
+    with open(bad / "log.jsonl", "a") as f:
+        f.write('{"iteration": 3, "wall_s"\n')  # truncated line
+    with pytest.raises(MotionkitError, match="line 4: not JSON"):
+        read_log(bad)
+    assert not (tmp_path / "x.png").exists()
