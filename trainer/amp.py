@@ -27,6 +27,12 @@ collapsing to one motion.
 The style reward of a policy sample is :func:`trainer.rewards.style_reward` of D.
 Policy samples for the discriminator come from a :class:`ReplayBuffer` of recent
 rollouts.
+
+Data-parallel (a :class:`trainer.distributed.DistContext` with several ranks):
+each rank draws its own reference and replayed policy batch and keeps its own
+replay buffer; the feature normaliser merges all ranks' batches and the
+gradient is averaged over the ranks before clipping and the step, so the
+discriminator stays the same on every rank.
 """
 
 from __future__ import annotations
@@ -36,6 +42,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from trainer import distributed
+from trainer.distributed import DistContext
 from trainer.networks import PAPER_HIDDEN, mlp, mlp_output_dim
 from trainer.normalizer import RunningMeanStd
 from trainer.rewards import style_reward
@@ -165,10 +173,20 @@ class AMPTrainer:
         feature_dim: size of the window features o^D (without the one-hot).
         num_skills: size of the skill one-hot appended to D's input; 0 for an
             unconditioned discriminator.
+        parallel: a data-parallel context (see the module docstring); ``None``
+            for one process.
     """
 
-    def __init__(self, feature_dim: int, num_skills: int = 0, cfg: AMPConfig | None = None, device: torch.device | str = "cpu") -> None:
+    def __init__(
+        self,
+        feature_dim: int,
+        num_skills: int = 0,
+        cfg: AMPConfig | None = None,
+        device: torch.device | str = "cpu",
+        parallel: DistContext | None = None,
+    ) -> None:
         self.cfg = cfg or AMPConfig()
+        self.parallel = parallel
         self.device = torch.device(device)
         self.feature_dim, self.num_skills = feature_dim, num_skills
         if self.cfg.mismatched_negatives and num_skills < 2:
@@ -218,7 +236,7 @@ class AMPTrainer:
         """
         cfg, disc = self.cfg, self.discriminator
         if self.normalizer is not None:
-            self.normalizer.update(torch.cat([reference, policy], dim=0))
+            distributed.update_normalizer(self.normalizer, torch.cat([reference, policy], dim=0), self.parallel)
         ref = self.normalize(reference)
         pol = self.normalize(policy)
 
@@ -238,6 +256,7 @@ class AMPTrainer:
 
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        distributed.all_reduce_gradients(disc.parameters(), self.parallel)  # the mean gradient of all ranks
         if cfg.max_grad_norm is not None:
             nn.utils.clip_grad_norm_(disc.parameters(), cfg.max_grad_norm)
         self.optimizer.step()

@@ -22,7 +22,15 @@ import math
 import sys
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 from motionkit.errors import MotionkitError
+
+if TYPE_CHECKING:  # torch is imported by the commands that need it, not by `trainer --help`
+    from rich.console import Console
+
+    from trainer.config import TrainConfig
+    from trainer.distributed import DistContext
 
 
 def _fmt(v: float, spec: str = ".3f") -> str:
@@ -34,12 +42,12 @@ def _si(v: float) -> str:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    import torch
+    """``trainer fit``: resolve the configuration, then train (as one rank when started by torchrun)."""
     from rich.console import Console
 
-    from trainer import checkpoint
+    from trainer import checkpoint, distributed
     from trainer.config import resolve
-    from trainer.fit import Trainer, TrainingError, resume_config
+    from trainer.fit import resume_config
 
     console = Console(highlight=False, soft_wrap=True)
     overrides = list(args.set or [])
@@ -66,11 +74,33 @@ def cmd_fit(args: argparse.Namespace) -> int:
             raise MotionkitError("a run with checkpoints exists here; use --resume to continue it, --force to start "
                                  "over, or another --out", out)
         cfg = resolve(args.config or "paper", args.robot, overrides)
-        if args.force and out.exists():
-            for p in [out / "log.jsonl", out / checkpoint.LATEST, *(out / "checkpoints").glob("ckpt_*.pt")]:
-                p.unlink(missing_ok=True)
 
-    trainer = Trainer(cfg, dataset, args.robot, out, log=lambda m: console.print(f"[yellow]{m}[/]"))
+    # under torchrun: join the process group (nccl on cuda:LOCAL_RANK, gloo on the CPU); one process: no-op
+    parallel = distributed.init(cfg.train.device)
+    try:
+        return _fit(args, cfg, ck, dataset, out, console, parallel)
+    finally:
+        distributed.shutdown(parallel)
+
+
+def _fit(args: argparse.Namespace, cfg: TrainConfig, ck: dict | None, dataset: Path, out: Path, console: Console,
+         parallel: DistContext) -> int:
+    """The training run of ``trainer fit`` in this process (one rank of a data-parallel job, or the only one).
+
+    Rank 0 writes the run directory and the console; every rank loads the
+    checkpoint on ``--resume`` and reports its own errors.
+    """
+    import torch
+
+    from trainer import checkpoint
+    from trainer.fit import Trainer, TrainingError
+
+    console.quiet = not parallel.is_main
+    if ck is None and args.force and out.exists() and parallel.is_main:
+        for p in [out / "log.jsonl", out / checkpoint.LATEST, *(out / "checkpoints").glob("ckpt_*.pt")]:
+            p.unlink(missing_ok=True)
+    trainer = Trainer(cfg, dataset, args.robot, out, log=lambda m: console.print(f"[yellow]{m}[/]"),
+                      parallel=parallel)
     if ck is not None:
         trainer.load_payload(ck)
         trainer.last_checkpoint = checkpoint.latest(out)
@@ -85,6 +115,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         f"AMP {env.amp_obs_dim}, actions {env.num_actions}, control {1 / env.control_dt:g} Hz "
         f"({env.substeps} x {env.robot.timestep * 1e3:.3g} ms), policy {list(cfg.policy.actor_hidden)}, "
         f"D {list(cfg.amp.hidden)}, device {trainer.device}, torch threads {torch.get_num_threads()}\n"
+        + (f"  data-parallel: {parallel.world_size} processes ({parallel.backend}), "
+           f"{parallel.world_size * env.num_envs} envs in all\n" if parallel.enabled else "") +
         f"  run directory {out}")
 
     def show(st) -> None:
@@ -102,11 +134,13 @@ def cmd_fit(args: argparse.Namespace) -> int:
     try:
         trainer.run(show)
     except TrainingError as e:
-        print(f"trainer: error: {e}", file=sys.stderr)
+        where = f" (rank {parallel.rank})" if parallel.enabled else ""
+        print(f"trainer: error{where}: {e}", file=sys.stderr)
         return 3
     except KeyboardInterrupt:
         kept = f" (last checkpoint: {trainer.last_checkpoint})" if trainer.last_checkpoint else ""
-        print(f"trainer: interrupted at iteration {trainer.iteration}{kept}", file=sys.stderr)
+        if parallel.is_main:
+            print(f"trainer: interrupted at iteration {trainer.iteration}{kept}", file=sys.stderr)
         return 130
     console.print(f"done: {trainer.iteration} iterations, {trainer.wall_s:.1f} s; checkpoint {trainer.last_checkpoint}")
     return 0

@@ -322,10 +322,27 @@ class Trainer:
         }
         if "acc_mismatch" in disc:
             values["disc_acc_mismatch"] = disc["acc_mismatch"]
+        values, samples_per_s = self._reduce_over_ranks(values, T * N / dt)
         self._check_finite(values)
-        stats = IterationStats(self.iteration, T * N / dt, self.wall_s, values)
+        stats = IterationStats(self.iteration, samples_per_s, self.wall_s, values)
         self.iteration += 1
         return stats
+
+    def _reduce_over_ranks(self, values: dict[str, float], samples_per_s: float) -> tuple[dict[str, float], float]:
+        """Data-parallel: every statistic averaged over the ranks, samples/s summed (one all-reduce).
+
+        The episode length is the mean over all ranks' recent episodes (a rank
+        may have finished none yet). A NaN on any rank is NaN on all, so every
+        rank stops at the same iteration. One process: the inputs unchanged.
+        """
+        if not self.parallel.enabled:
+            return values, samples_per_s
+        means = {k: v for k, v in values.items() if k != "episode_length"}
+        sums = {"samples_per_s": samples_per_s, "episode_length_sum": float(np.sum(self.episode_lengths)),
+                "episodes": float(len(self.episode_lengths))}
+        means, sums = distributed.reduce_scalars(means, sums, self.parallel)
+        episode_length = sums["episode_length_sum"] / sums["episodes"] if sums["episodes"] else float("nan")
+        return {"episode_length": episode_length, **means}, sums["samples_per_s"]
 
     def _check_finite(self, values: dict[str, float]) -> None:
         keys = ("policy_loss", "value_loss", "kl", "task_reward", "energy_reward", "action_std") + (
@@ -349,6 +366,7 @@ class Trainer:
         return {
             "format": "trainer.checkpoint",
             "version": 1,
+            "world_size": self.parallel.world_size,  # processes of the run that wrote it (rank 0's local state)
             "iteration": self.iteration,
             "wall_s": self.wall_s,
             "robot": self.robot.name,
@@ -374,6 +392,16 @@ class Trainer:
         }
 
     def load_payload(self, ck: dict[str, Any]) -> None:
+        """Continue from a checkpoint (written by rank 0 of a run with any number of processes).
+
+        Every rank restores the shared state: iteration, networks with their
+        normalisers, optimisers, learning rate, and the replay buffer. Rank 0
+        (and a single process) also restores its local state: simulations,
+        observations, episode statistics and every random generator, so a
+        resumed run equals the uninterrupted one. Ranks > 0 have no local
+        state in the checkpoint: their environments start new episodes and
+        their generators are reseeded from (seed, rank, iteration).
+        """
         if ck.get("format") != "trainer.checkpoint":
             raise MotionkitError("not a trainer checkpoint")
         if ck["robot"] != self.robot.name:
@@ -391,6 +419,9 @@ class Trainer:
         if rb.condition is not None and r["condition"] is not None:
             rb.condition[:n] = r["condition"].to(rb.device)
         rb.ptr, rb.size = int(r["ptr"]), n
+        if not self.parallel.is_main:
+            self._reseed(distributed.resume_seed(self.cfg.train.seed, self.parallel.rank, self.iteration))
+            return
         self.env.set_state_dict(ck["env"])
         if ck["obs"] is not None:
             self.obs, self.value_obs = (x.to(self.device) for x in ck["obs"])
@@ -400,6 +431,12 @@ class Trainer:
         self.ref_loader.rng.bit_generator.state = ck["ref_rng"]
         self.episode_lengths.extend(ck["episode_lengths"])
         self.episode_returns.extend(ck["episode_returns"])
+
+    def _reseed(self, seed: int) -> None:
+        """New random streams (torch, reference windows, RSI states, environment) from one seed, as at start."""
+        torch.manual_seed(seed)
+        for loader_or_env, offset in ((self.ref_loader, 1), (self.rsi_loader, 2), (self.env, 3)):
+            loader_or_env.rng.bit_generator.state = np.random.default_rng(seed + offset).bit_generator.state
 
     def save_checkpoint(self) -> Path | None:
         if self.out_dir is None:
@@ -425,7 +462,8 @@ class Trainer:
         if self.out_dir is None:
             return
         rec = {"iteration": stats.iteration, "wall_s": round(stats.wall_s, 3),
-               "samples": (stats.iteration + 1) * self.env.num_envs * self.cfg.ppo.num_steps_per_env,
+               "samples": (stats.iteration + 1) * self.env.num_envs * self.cfg.ppo.num_steps_per_env
+               * self.parallel.world_size,
                "samples_per_s": round(stats.samples_per_s, 1),
                **{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in stats.values.items()}}
         with open(self.out_dir / "log.jsonl", "a") as f:
@@ -448,8 +486,16 @@ class Trainer:
 
     # ------------------------------------------------------------------ loop
     def run(self, on_iteration: Callable[[IterationStats], None] | None = None) -> list[IterationStats]:
-        """Train until ``train.iterations`` (total, counting resumed ones) or ``max_wall_s``."""
+        """Train until ``train.iterations`` (total, counting resumed ones) or ``max_wall_s``.
+
+        Data-parallel: starts from rank 0's parameters and normaliser statistics
+        (broadcast), stops on every rank when one runs out of time, and every
+        rank learns the path of the checkpoint rank 0 wrote (for error messages).
+        """
         t_cfg = self.cfg.train
+        for module in (self.actor_critic, self.amp.discriminator, self.amp.normalizer):
+            if module is not None:
+                distributed.broadcast_module(module, self.parallel)
         self._open_logs()
         history: list[IterationStats] = []
         start_wall = time.perf_counter()
@@ -470,9 +516,10 @@ class Trainer:
                 self._write_log(stats)
                 if on_iteration is not None:
                     on_iteration(stats)
-                out_of_time = t_cfg.max_wall_s > 0 and time.perf_counter() - start_wall >= t_cfg.max_wall_s
+                out_of_time = t_cfg.max_wall_s > 0 and distributed.any_rank(
+                    time.perf_counter() - start_wall >= t_cfg.max_wall_s, self.parallel)
                 if self.iteration % t_cfg.checkpoint_every == 0 or self.iteration >= t_cfg.iterations or out_of_time:
-                    self.save_checkpoint()
+                    self.last_checkpoint = distributed.broadcast_object(self.save_checkpoint(), self.parallel)
                 if out_of_time:
                     self.log(f"stopping after {t_cfg.max_wall_s:g} s (train.max_wall_s)")
                     break

@@ -15,6 +15,7 @@ import torch
 from torch import nn
 from torch.distributions import Normal
 
+from trainer.distributed import DistContext, update_normalizer
 from trainer.normalizer import RunningMeanStd
 
 PAPER_HIDDEN: tuple[int, ...] = (1024, 1024, 512)
@@ -155,9 +156,14 @@ class ActorCritic(nn.Module):
         return dist.log_prob(actions).sum(-1), dist.entropy().sum(-1), self.value(value_obs)
 
     @torch.no_grad()
-    def update_normalization(self, obs: torch.Tensor, value_obs: torch.Tensor) -> None:
-        """Merge observations into the running statistics (no-op without normalisation)."""
+    def update_normalization(self, obs: torch.Tensor, value_obs: torch.Tensor,
+                             parallel: DistContext | None = None) -> None:
+        """Merge observations into the running statistics (no-op without normalisation).
+
+        With a data-parallel ``parallel`` context every rank's batch is merged, so all
+        ranks keep the same statistics (:func:`trainer.distributed.update_normalizer`).
+        """
         if isinstance(self.obs_normalizer, RunningMeanStd):
-            self.obs_normalizer.update(obs)
+            update_normalizer(self.obs_normalizer, obs, parallel)
         if isinstance(self.value_obs_normalizer, RunningMeanStd):
-            self.value_obs_normalizer.update(value_obs)
+            update_normalizer(self.value_obs_normalizer, value_obs, parallel)

@@ -52,12 +52,25 @@ class RunningMeanStd(nn.Module):
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
         """Merge a batch ``x`` of shape ``(..., *shape)`` into the statistics."""
+        self.merge_moments(*self.batch_moments(x))
+
+    @torch.no_grad()
+    def batch_moments(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
+        """``(mean, population variance, count)`` of a batch ``x`` of shape ``(..., *shape)``, float64.
+
+        An empty batch gives zeros and count 0.
+        """
         x = x.detach().reshape(-1, *self.shape).to(dtype=torch.float64, device=self.mean.device)
         n = x.shape[0]
         if n == 0:
+            return torch.zeros_like(self.mean), torch.zeros_like(self.var), 0
+        return x.mean(dim=0), x.var(dim=0, unbiased=False), n
+
+    @torch.no_grad()
+    def merge_moments(self, batch_mean: torch.Tensor, batch_var: torch.Tensor, n: int) -> None:
+        """Merge a batch given by its moments (:meth:`batch_moments`) into the statistics."""
+        if n == 0:
             return
-        batch_mean = x.mean(dim=0)
-        batch_var = x.var(dim=0, unbiased=False)
         total = self.count + n
         delta = batch_mean - self.mean
         # Sum of squared deviations of both parts plus the between-group term.

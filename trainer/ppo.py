@@ -38,6 +38,13 @@ loss and minus an entropy bonus, with gradient-norm clipping. With
 ``schedule="adaptive"`` the learning rate follows the KL divergence between the
 rollout policy and the current one on each mini-batch (the rsl_rl rule, see
 :func:`adapt_learning_rate`); the paper starts it at 1e-5.
+
+Data-parallel (a :class:`trainer.distributed.DistContext` with several ranks,
+each with its own environments): gradients are averaged over the ranks before
+clipping and stepping, the KL is averaged before it adapts the learning rate,
+rollout-wide advantage normalisation uses the mean/std of all ranks, and the
+observation statistics merge every rank's rollout; every rank then takes the
+same step. The mini-batches are each rank's own (``num_mini_batches`` per rank).
 """
 
 from __future__ import annotations
@@ -48,6 +55,8 @@ from typing import Iterator, NamedTuple
 import torch
 from torch import nn
 
+from trainer import distributed
+from trainer.distributed import DistContext
 from trainer.networks import ActorCritic
 
 
@@ -208,13 +217,24 @@ class RolloutStorage:
         self.timeouts[t].copy_(timeouts.reshape(-1))
         self.step += 1
 
-    def compute_returns(self, last_values: torch.Tensor, gamma: float, lam: float, normalize_advantages: bool) -> None:
-        """Fill ``returns`` and ``advantages`` by GAE; optionally normalise advantages over the rollout."""
+    def compute_returns(
+        self,
+        last_values: torch.Tensor,
+        gamma: float,
+        lam: float,
+        normalize_advantages: bool,
+        parallel: DistContext | None = None,
+    ) -> None:
+        """Fill ``returns`` and ``advantages`` by GAE; optionally normalise advantages over the rollout.
+
+        With a data-parallel ``parallel`` context the normalisation uses the mean and std of all ranks' advantages.
+        """
         if not self.full:
             raise RuntimeError(f"rollout incomplete: {self.step}/{self.num_steps} steps")
         self.returns, self.advantages = compute_gae(self.rewards, self.values, self.dones, last_values, gamma, lam)
         if normalize_advantages:
-            self.advantages = (self.advantages - self.advantages.mean()) / (self.advantages.std() + 1e-8)
+            mean, std = distributed.mean_std(self.advantages, parallel)
+            self.advantages = (self.advantages - mean) / (std + 1e-8)
 
     def mini_batches(self, num_mini_batches: int, num_epochs: int) -> Iterator[MiniBatch]:
         """``num_epochs`` random permutations of the flattened rollout, each cut into ``num_mini_batches``."""
@@ -240,7 +260,8 @@ class PPO:
     """PPO for an :class:`ActorCritic` on ``num_envs`` parallel environments.
 
     Device-agnostic: the actor-critic is moved to ``device`` and all inputs are
-    expected there.
+    expected there. ``parallel`` makes the update data-parallel (see the module
+    docstring); ``None`` or one rank is the plain single-process update.
     """
 
     def __init__(
@@ -249,8 +270,10 @@ class PPO:
         num_envs: int,
         cfg: PPOConfig | None = None,
         device: torch.device | str = "cpu",
+        parallel: DistContext | None = None,
     ) -> None:
         self.cfg = cfg or PPOConfig()
+        self.parallel = parallel
         if self.cfg.schedule not in ("adaptive", "fixed"):
             raise ValueError(f"schedule must be 'adaptive' or 'fixed', not {self.cfg.schedule!r}")
         self.device = torch.device(device)
@@ -309,6 +332,7 @@ class PPO:
         self.storage.compute_returns(
             last_values, self.cfg.gamma, self.cfg.lam,
             self.cfg.normalize_advantages and not self.cfg.normalize_advantages_per_minibatch,
+            self.parallel,
         )
 
     def _set_learning_rate(self, lr: float) -> None:
@@ -335,6 +359,7 @@ class PPO:
 
             with torch.no_grad():
                 kl = gaussian_kl(batch.old_mean, batch.old_std, dist.mean, dist.stddev).mean()
+                kl = distributed.all_reduce_mean(kl, self.parallel)  # every rank adapts to the same KL
             if cfg.schedule == "adaptive":
                 self._set_learning_rate(
                     adapt_learning_rate(self.learning_rate, kl.item(), cfg.desired_kl, cfg.lr_min, cfg.lr_max)
@@ -357,6 +382,7 @@ class PPO:
             loss = policy_loss + cfg.value_loss_coef * value_loss - cfg.entropy_coef * entropy
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            distributed.all_reduce_gradients(ac.parameters(), self.parallel)  # the mean gradient of all ranks
             grad_norm = nn.utils.clip_grad_norm_(ac.parameters(), cfg.max_grad_norm)
             self.optimizer.step()
 
@@ -374,7 +400,8 @@ class PPO:
 
         if cfg.update_obs_normalization:
             s = self.storage
-            ac.update_normalization(s.obs.reshape(-1, ac.obs_dim), s.value_obs.reshape(-1, ac.value_obs_dim))
+            ac.update_normalization(s.obs.reshape(-1, ac.obs_dim), s.value_obs.reshape(-1, ac.value_obs_dim),
+                                    self.parallel)
         self.storage.clear()
         stats = {key: (val / count).item() for key, val in sums.items()}
         stats["lr"] = self.learning_rate
