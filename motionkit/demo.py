@@ -4,7 +4,8 @@
 2. validate every clip: table, JSON report and PNG plots -> processed/reports/
 3. view: one rerun recording with the paper's walk clip on every robot -> processed/reports/demo.rrd
 4. pack the shipped dataset specs (datasets/*.toml) -> processed/<robot>/<name>.h5, and inspect each
-5. a short CPU training run (trainer fit, small config) on the BHL dataset, and a rollout summary
+5. a short CPU training run (trainer fit, small config) on the BHL dataset, its learning curves
+   (trainer plot), and a rollout summary with a rerun recording and a PNG contact sheet
 6. trainer eval of that run: the paper's metrics table and the mode-collapse matrix
 
 Each stage is the command a user would type. The demo owns processed/ and
@@ -73,16 +74,18 @@ def main() -> None:
     _trainer("5. a short CPU training run on the BHL dataset (small config, ~2 min)",
              ["fit", str(dataset), "--robot", "bhl", "--config", "small_cpu", "--iterations", "150",
               "--out", str(run), "--force"])
-    _trainer("   roll out the trained policy (rerun recording of the first env)",
+    _trainer("   its learning curves over wall time",
+             ["plot", str(run), "--out", str(run / "curves.png"), "--force"])
+    _trainer("   roll out the trained policy (rerun recording and PNG contact sheet of the first env)",
              ["rollout", str(run), str(dataset), "--envs", "8", "--steps", "300", "--rrd", str(run / "rollout.rrd"),
-              "--force"])
+              "--png", str(run / "rollout.png"), "--png-every", "15", "--force"])
     _trainer("6. evaluate it: the paper's metrics (Table II / III layout) and the mode-collapse matrix",
              ["eval", str(run), "--dataset", str(dataset), "--episodes", "2", "--steps", "300",
               "--out", str(run / "eval"), "--force"])
 
     print(f"\ndemo: clips in {out}/<robot>/, reports in {reports}/ "
           f"(quality.json, plots/, demo.rrd: open with `rerun {reports / 'demo.rrd'}`); "
-          f"training run in {run}/ (latest.pt, log.jsonl, rollout.rrd, eval/)")
+          f"training run in {run}/ (latest.pt, log.jsonl, tb/, curves.png, rollout.rrd, rollout.png, eval/)")
 
 
 if __name__ == "__main__":
