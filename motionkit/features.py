@@ -17,7 +17,9 @@ own features line up column for column.
 
 Conventions: SI units; world Z up; quaternions wxyz; "local" = the robot's
 heading frame (origin at the root body, rotated by the root's yaw only, see
-:func:`motionkit.retarget.post.heading_frame`). Joint features use the
+:func:`motionkit.retarget.post.heading_frame`). Every function here
+that computes features is array-namespace generic (numpy on the host, torch
+tensors on any device, :mod:`motionkit.array_ops`). Joint features use the
 ACTUATED joints in actuator order (what the policy commands); passive
 closed-chain joints are not features. Feet and hands are the origins of the
 bodies named in robot.toml ``[feet]`` / ``[hands]`` (left, right).
@@ -33,9 +35,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from motionkit import rotations as R
+from motionkit import array_ops as X
 from motionkit.errors import ConfigError
-from motionkit.retarget import post
 from motionkit.robot import RobotSpec
 
 SIDES = ("left", "right")
@@ -84,20 +85,25 @@ class _FeatureDef:
     frame: str
     doc: str
     columns: Callable[["FeatureSpec"], list[str]]
-    compute: Callable[[FeatureState, np.ndarray], np.ndarray]  # (state, heading (N,3,3)) -> (N, width)
+    compute: Callable[[FeatureState, tuple[Any, Any]], Any]  # (state, (cos, sin) of the root yaw) -> (N, width)
     needs: tuple[str, ...] = ()  # FeatureState fields beyond the always-present ones
 
 
-def _points_local(points: np.ndarray, state: FeatureState, heading: np.ndarray) -> np.ndarray:
-    n = state.num
-    if points.shape[1] == 0:
-        return np.zeros((n, 0))
-    return post.to_local(points, state.root_pos, heading).reshape(n, -1)
+def _to_heading(v: Any, heading: tuple[Any, Any]) -> Any:
+    """World vectors ``(N, ..., 3)`` into the heading frame (rotation by minus the root yaw)."""
+    c, s = heading
+    return X.rotate_z(v, c, -s)
 
 
-def _vectors_local(vectors: np.ndarray, heading: np.ndarray) -> np.ndarray:
-    n = vectors.shape[0]
-    return post.to_local(vectors, np.zeros((n, 3)), heading).reshape(n, -1)
+def _points_local(points: Any, state: FeatureState, heading: tuple[Any, Any]) -> Any:
+    xp = X.namespace(points)
+    rel = points - state.root_pos[:, None, :]
+    return xp.reshape(_to_heading(rel, heading), (state.num, -1))
+
+
+def _vectors_local(vectors: Any, heading: tuple[Any, Any]) -> Any:
+    xp = X.namespace(vectors)
+    return xp.reshape(_to_heading(vectors, heading), (vectors.shape[0], -1))
 
 
 def _xyz(names: Sequence[str]) -> list[str]:
@@ -132,16 +138,22 @@ FEATURES: dict[str, _FeatureDef] = {
         lambda fs: ["z"], lambda s, h: s.root_pos[:, 2:3]),
     "root_lin_vel_local": _FeatureDef(
         "m/s", "heading", "root linear velocity, heading frame",
-        lambda fs: list(XYZ), lambda s, h: post.vec_to_local(_need(s, "root_lin_vel"), h), ("root_lin_vel",)),
+        lambda fs: list(XYZ), lambda s, h: _to_heading(_need(s, "root_lin_vel"), h), ("root_lin_vel",)),
     "root_ang_vel_local": _FeatureDef(
         "rad/s", "heading", "root angular velocity, heading frame",
-        lambda fs: list(XYZ), lambda s, h: post.vec_to_local(_need(s, "root_ang_vel"), h), ("root_ang_vel",)),
+        lambda fs: list(XYZ), lambda s, h: _to_heading(_need(s, "root_ang_vel"), h), ("root_ang_vel",)),
     "gravity_local": _FeatureDef(
         "1", "root body", "unit gravity direction (0, 0, -1) in the root body frame (tilt)",
         lambda fs: list(XYZ),
-        lambda s, h: R.quat_rotate(R.quat_conj(R.normalize(s.root_quat)), np.broadcast_to([0.0, 0.0, -1.0],
-                                                                                             (s.num, 3)))),
+        lambda s, h: _gravity_local(s.root_quat)),
 }
+
+
+def _gravity_local(quat: Any) -> Any:
+    """Unit gravity (0, 0, -1) in the frame of the root quaternions ``(N, 4)``: minus row 3 of R(q)."""
+    xp = X.namespace(quat)
+    w, x, y, z = (X.normalize(quat)[:, i] for i in range(4))
+    return xp.stack([-2.0 * (x * z - w * y), -2.0 * (y * z + w * x), -(1.0 - 2.0 * (x * x + y * y))], axis=1)
 
 
 # --------------------------------------------------------------------------- layout
@@ -242,6 +254,21 @@ class _ModelIndex:
     feet: np.ndarray
     hands: np.ndarray
     root_body: int
+    feet_roots: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    _on_device: dict[str, dict[str, Any]] = field(default_factory=dict, repr=False)
+
+    def arrays_like(self, x: Any) -> dict[str, Any]:
+        """The index arrays as integer arrays of ``x``'s namespace and device (cached per device)."""
+        if isinstance(x, np.ndarray):
+            return {k: getattr(self, k) for k in ("joint_qpos", "joint_dof", "feet", "hands", "feet_roots")}
+        key = str(x.device)
+        hit = self._on_device.get(key)
+        if hit is None:
+            xp = X.namespace(x)
+            hit = {k: xp.asarray(getattr(self, k), device=x.device)
+                   for k in ("joint_qpos", "joint_dof", "feet", "hands", "feet_roots")}
+            self._on_device[key] = hit
+        return hit
 
 
 @dataclass
@@ -336,6 +363,7 @@ class FeatureSpec:
             hands=np.array([body(b) for b in self.hand_bodies], dtype=np.int64),
             root_body=rb,
         )
+        idx.feet_roots = np.asarray(model.body_rootid[idx.feet], dtype=np.int64)
         self._index_cache[key] = (model, idx)
         return idx
 
@@ -347,17 +375,25 @@ class FeatureSpec:
 # --------------------------------------------------------------------------- compute
 
 
-def compute_features(state: FeatureState, spec: FeatureSpec) -> np.ndarray:
-    """Feature rows ``(N, spec.dim)`` float64 from state arrays, columns as in ``spec.layout``."""
+def compute_features(state: FeatureState, spec: FeatureSpec) -> Any:
+    """Feature rows ``(N, spec.dim)`` from state arrays, columns as in ``spec.layout``.
+
+    Array-namespace generic: numpy state arrays give float64 numpy rows, torch
+    tensors give rows of their dtype on their device (the MuJoCo Warp backend).
+    """
     n = state.num
-    if state.joint_pos.shape != (n, len(spec.joints)) or state.joint_vel.shape != (n, len(spec.joints)):
+    if tuple(state.joint_pos.shape) != (n, len(spec.joints)) or tuple(state.joint_vel.shape) != (n, len(spec.joints)):
         raise ValueError(f"joint arrays must be (N, {len(spec.joints)}) for robot {spec.robot}, got "
-                         f"{state.joint_pos.shape} and {state.joint_vel.shape}")
-    heading = post.heading_frame(state.root_quat)
-    out = np.empty((n, spec.dim))
-    for g in spec.layout.groups:
-        out[:, g.slice] = FEATURES[g.name].compute(state, heading)
-    return out
+                         f"{tuple(state.joint_pos.shape)} and {tuple(state.joint_vel.shape)}")
+    xp = X.namespace(state.root_quat)
+    yaw = X.yaw_of_quat(state.root_quat)
+    heading = (xp.cos(yaw), xp.sin(yaw))
+    if xp is np:
+        out = np.empty((n, spec.dim))
+        for g in spec.layout.groups:
+            out[:, g.slice] = FEATURES[g.name].compute(state, heading)
+        return out
+    return xp.concat([FEATURES[g.name].compute(state, heading) for g in spec.layout.groups], axis=1)
 
 
 def amp_observation(feature_history: np.ndarray, skill: np.ndarray | int | None, num_skills: int) -> np.ndarray:
@@ -368,16 +404,25 @@ def amp_observation(feature_history: np.ndarray, skill: np.ndarray | int | None,
     appended. The packer builds every stored window with this function; an
     environment must use it too.
     """
-    fh = np.asarray(feature_history)
+    if not hasattr(feature_history, "__dlpack__") or isinstance(feature_history, np.ndarray):
+        fh = np.asarray(feature_history)
+        n, h, d = fh.shape
+        out = np.zeros((n, h * d + num_skills), dtype=fh.dtype)
+        out[:, : h * d] = fh.reshape(n, h * d)
+        if num_skills:
+            ids = np.broadcast_to(np.asarray(skill, dtype=np.int64), (n,))
+            if ids.size and (ids.min() < 0 or ids.max() >= num_skills):
+                raise ValueError(f"skill ids must be in [0, {num_skills})")
+            out[np.arange(n), h * d + ids] = 1
+        return out
+    xp = X.namespace(feature_history)  # device tensors (MuJoCo Warp): the same layout, no host round trip
+    fh = feature_history
     n, h, d = fh.shape
-    out = np.zeros((n, h * d + num_skills), dtype=fh.dtype)
-    out[:, : h * d] = fh.reshape(n, h * d)
+    parts = [xp.reshape(fh, (n, h * d))]
     if num_skills:
-        ids = np.broadcast_to(np.asarray(skill, dtype=np.int64), (n,))
-        if ids.size and (ids.min() < 0 or ids.max() >= num_skills):
-            raise ValueError(f"skill ids must be in [0, {num_skills})")
-        out[np.arange(n), h * d + ids] = 1
-    return out
+        ids = xp.asarray(skill, device=fh.device)
+        parts.append(xp.astype(ids[:, None] == xp.arange(num_skills, device=fh.device)[None], fh.dtype))
+    return xp.concat(parts, axis=1)
 
 
 # --------------------------------------------------------------------------- state builders
@@ -440,11 +485,11 @@ def feet_velocity_from_qpos(model: mujoco.MjModel, spec: FeatureSpec, qpos: np.n
     return _point_velocity(xpos, cvel, com)
 
 
-def _point_velocity(xpos: np.ndarray, cvel: np.ndarray, subtree_com: np.ndarray) -> np.ndarray:
+def _point_velocity(xpos: Any, cvel: Any, subtree_com: Any) -> Any:
     """Linear velocity of body origins from MuJoCo's ``cvel`` ([angular, linear] at the root subtree's CoM)."""
     w = cvel[..., :3]
     v = cvel[..., 3:]
-    return v + np.cross(w, xpos - subtree_com)
+    return v + X.namespace(xpos).linalg.cross(w, xpos - subtree_com)
 
 
 def _kinematics(model: mujoco.MjModel, d: mujoco.MjData, velocities: bool) -> None:
@@ -469,30 +514,34 @@ def state_from_arrays(
     The arrays must be consistent: ``xpos``/``cvel``/``subtree_com`` computed
     from this ``qpos``/``qvel`` (after ``mj_step`` they lag one step behind
     ``qpos``; run ``mj_forward`` or kinematics + ``mj_comPos`` + ``mj_comVel``
-    first). This is the path for MJX / MuJoCo Warp batches.
+    first). This is the path for MJX / MuJoCo Warp batches. numpy inputs are
+    used as float64; torch tensors stay in their dtype on their device.
     """
     idx = spec.index(model)
-    qpos = np.asarray(qpos, dtype=float)
-    qvel = np.asarray(qvel, dtype=float)
-    xpos = np.asarray(xpos, dtype=float)
+    if isinstance(qpos, np.ndarray) or not hasattr(qpos, "__dlpack__"):  # numpy or array-likes: float64 numpy
+        qpos = np.asarray(qpos, dtype=float)
+        qvel = np.asarray(qvel, dtype=float)
+        xpos = np.asarray(xpos, dtype=float)
+    xp = X.namespace(qpos)
+    ix = idx.arrays_like(qpos)
     a, v = idx.root_qpos, idx.root_dof
-    quat = R.normalize(qpos[:, a + 3 : a + 7])
+    quat = X.normalize(qpos[:, a + 3 : a + 7])
     state = FeatureState(
-        root_pos=qpos[:, a : a + 3].copy(),
+        root_pos=xp.asarray(qpos[:, a : a + 3], copy=True),
         root_quat=quat,
-        joint_pos=qpos[:, idx.joint_qpos],
-        joint_vel=qvel[:, idx.joint_dof],
-        feet_pos=xpos[:, idx.feet],
-        hands_pos=xpos[:, idx.hands],
-        root_lin_vel=qvel[:, v : v + 3].copy(),  # free joint: linear velocity in the world frame
-        root_ang_vel=R.quat_rotate(quat, qvel[:, v + 3 : v + 6]),  # free joint: angular velocity in the body frame
+        joint_pos=qpos[:, ix["joint_qpos"]],
+        joint_vel=qvel[:, ix["joint_dof"]],
+        feet_pos=xpos[:, ix["feet"]],
+        hands_pos=xpos[:, ix["hands"]],
+        root_lin_vel=xp.asarray(qvel[:, v : v + 3], copy=True),  # free joint: linear velocity in the world frame
+        root_ang_vel=X.quat_rotate(quat, qvel[:, v + 3 : v + 6]),  # free joint: angular velocity in the body frame
     )
     if "feet_vel" in spec.needs:
         if cvel is None or subtree_com is None:
             raise ValueError("feet_vel_local needs cvel and subtree_com")
-        roots = model.body_rootid[idx.feet]
-        state.feet_vel = _point_velocity(xpos[:, idx.feet], np.asarray(cvel)[:, idx.feet],
-                                         np.asarray(subtree_com)[:, roots])
+        if xp is np:
+            cvel, subtree_com = np.asarray(cvel), np.asarray(subtree_com)
+        state.feet_vel = _point_velocity(xpos[:, ix["feet"]], cvel[:, ix["feet"]], subtree_com[:, ix["feet_roots"]])
     return state
 
 

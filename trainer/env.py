@@ -85,32 +85,20 @@ from typing import Any, Sequence
 import mujoco
 import numpy as np
 import torch
-from mujoco import batch as mjbatch
 
+from motionkit import array_ops as X
 from motionkit import rotations as R
 from motionkit.errors import ConfigError
 from motionkit.features import FeatureSpec, PAPER_FEATURES, amp_observation, compute_features, state_from_arrays
 from motionkit.robot import RobotSpec
 from trainer.config import DomainRandConfig, EnvConfig
+from trainer.draws import TorchDraws
+from trainer.physics import PhysicsError, make_physics
 from trainer.rewards import mechanical_power
 
-_VEL = int(mujoco.mjtStage.mjSTAGE_VEL.value)
-_NONE = int(mujoco.mjtStage.mjSTAGE_NONE.value)
-_BAD_WARNINGS = (
-    int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
-    int(mujoco.mjtWarning.mjWARN_BADQACC), int(mujoco.mjtWarning.mjWARN_BADCTRL),
-)
 
 
 TRACKING_TERMS = ("q_lower", "q_upper", "qdot", "velocity", "orientation", "angular_velocity", "torque")
-
-
-class PhysicsError(RuntimeError):
-    """A simulation went non-finite or MuJoCo reported a bad state. ``ids``: the environments."""
-
-    def __init__(self, message: str, ids: Sequence[int] = ()):
-        super().__init__(message)
-        self.ids = list(int(i) for i in ids)
 
 
 # --------------------------------------------------------------------------- model
@@ -202,18 +190,39 @@ def default_features(robot: RobotSpec) -> tuple[str, ...]:
     return tuple(f for f in PAPER_FEATURES if f != "hands_pos_local" or robot.hands)
 
 
-def _heading_quat_inv(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(yaw, cos yaw, sin yaw) of wxyz quaternions ``(N, 4)``."""
-    yaw = R.yaw_of_quat(quat)
-    return yaw, np.cos(yaw), np.sin(yaw)
+def _heading_quat_inv(quat: Any) -> tuple[Any, Any, Any]:
+    """(yaw, cos yaw, sin yaw) of wxyz quaternions ``(N, 4)`` (numpy or torch)."""
+    xp = X.namespace(quat)
+    yaw = X.yaw_of_quat(quat)
+    return yaw, xp.cos(yaw), xp.sin(yaw)
 
 
-def _rotate_z(v: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+def _rotate_z(v: Any, c: Any, s: Any) -> Any:
     """Rotate ``(N, 2|3)`` vectors by the yaw angle with cosine ``c``, sine ``s`` (world -> heading: pass -s)."""
-    out = v.copy()
-    out[:, 0] = c * v[:, 0] - s * v[:, 1]
-    out[:, 1] = s * v[:, 0] + c * v[:, 1]
-    return out
+    return X.rotate_z(v, c, s)
+
+
+def _shift_in(hist: Any, new: Any) -> Any:
+    """History ``(N, H, ...)`` moved one step on: oldest dropped, ``new (N, ...)`` appended last (in place)."""
+    if isinstance(hist, np.ndarray):
+        hist[:, :-1] = hist[:, 1:]
+    else:  # torch refuses overlapping in-place copies
+        hist[:, :-1] = hist[:, 1:].clone()
+    hist[:, -1] = new
+    return hist
+
+
+def _device_loader(loader: Any, device: torch.device) -> Any:
+    """A torch-backend copy of an :class:`motionkit.dataset.AmpLoader` whose tables live on ``device``.
+
+    It shares the loader's generator (frame indices are drawn on the host, a few integers per reset, with the
+    checkpointed stream); the reference states are gathered from the device tables.
+    """
+    from motionkit.dataset import AmpLoader
+
+    dev = AmpLoader(loader.dataset, backend="torch", device=device)
+    dev.rng = loader.rng
+    return dev
 
 
 @dataclass(frozen=True)
@@ -249,7 +258,10 @@ class LocomotionEnv:
             required when ``cfg.rsi_prob > 0``.
         domain_rand: randomization settings (off if None or not enabled).
         seed: seeds every random draw of the environment.
-        device: where the returned tensors live.
+        device: where the returned tensors live (and, with ``backend="warp"``, the simulations).
+        backend: physics backend, ``mujoco`` (MuJoCo C, numpy logic on the host) or ``warp``
+            (MuJoCo Warp, torch logic on ``device``); see :mod:`trainer.physics`. Every
+            observation, reward, termination and reset rule below is the same code for both.
     """
 
     def __init__(
@@ -267,6 +279,7 @@ class LocomotionEnv:
         domain_rand: DomainRandConfig | None = None,
         seed: int = 0,
         device: torch.device | str = "cpu",
+        backend: str = "mujoco",
     ) -> None:
         self.robot = robot if isinstance(robot, RobotSpec) else RobotSpec.load(robot)
         self.cfg = cfg or EnvConfig()
@@ -282,6 +295,9 @@ class LocomotionEnv:
         if len(self.skill_choices) == 0 or self.skill_choices.min() < 0 or self.skill_choices.max() >= self.num_skills:
             raise ValueError("skills must be ids in [0, num_skills)")
         self.skill_obs = bool(skill_obs)
+        self.backend = backend
+        if backend == "warp" and self.cfg.reference_tracking:
+            raise ConfigError("env.reference_tracking (the MT baseline) runs on the mujoco backend only")
 
         rb = self.robot
         self.model, self._sensor = build_model(rb)
@@ -330,29 +346,41 @@ class LocomotionEnv:
         self.obs_dim, self.value_obs_dim = self.layout.policy_dim, self.layout.value_dim
         self.amp_obs_dim = self.amp_history * self.feature_spec.dim + self.num_skills
 
-        # simulation
-        self.sim = mjbatch.Batch(m, self.num_envs, nthread=self.cfg.threads, persistent=True)
-        s = self.sim
-        self._qpos, self._qvel, self._ctrl = s.bind("qpos"), s.bind("qvel"), s.bind("ctrl")
-        self._xpos = s.bind("xpos")
-        self._cvel = s.bind("cvel") if self._feat_vel else None
-        self._subtree_com = s.bind("subtree_com") if self._feat_vel else None
-        self._sensordata = s.bind("sensordata")
-        self._force = s.bind("actuator_force")
-        self._warn_count = np.zeros((self.num_envs, len(_BAD_WARNINGS)), dtype=np.int64)
+        # simulation: the physics backend's live state arrays (numpy on the host or torch on the device)
+        self.physics = ph = make_physics(backend, m, self.num_envs, threads=self.cfg.threads,
+                                         device=str(self.device), velocities=self._feat_vel,
+                                         randomized=self.dr is not None)
+        self.xp = xp = ph.xp
+        self._qpos, self._qvel, self._ctrl = ph.qpos, ph.qvel, ph.ctrl
+        self._xpos = ph.xpos
+        self._cvel = ph.cvel if self._feat_vel else None
+        self._subtree_com = ph.subtree_com if self._feat_vel else None
+        self._sensordata = ph.sensordata
+        self._force = ph.actuator_force
+        if backend != "mujoco":
+            self.rng = TorchDraws(seed, ph.device, ph.dtype)
+            if self.reference is not None and getattr(self.reference, "backend", "numpy") != "torch":
+                self.reference = _device_loader(self.reference, ph.device)
+        # model constants in the backend's namespace (the same arrays on the mujoco backend)
+        self.nominal_qpos, self.q_nominal = self._x(self.nominal_qpos), self._x(self.q_nominal)
+        self.ctrl_lo, self.ctrl_hi = self._x(self.ctrl_lo), self._x(self.ctrl_hi)
+        self.act_qpos, self.act_dof = self._x(self.act_qpos), self._x(self.act_dof)
+        self._skill_choices_x = self._x(self.skill_choices)
+        self._sensor = {k: (self._x(v) if isinstance(v, np.ndarray) else v) for k, v in self._sensor.items()}
 
         # domain randomization: per-simulation model fields
         if self.dr is not None:
-            self._mass0 = m.body_mass.copy()
-            self._inertia0 = m.body_inertia.copy()
-            self._friction0 = m.geom_friction.copy()
-            self._frictionloss0 = m.dof_frictionloss.copy()
-            self._armature0 = m.dof_armature.copy()
-            self._mass = s.expand("body_mass")
-            self._inertia = s.expand("body_inertia")
-            self._friction = s.expand("geom_friction")
-            self._frictionloss = s.expand("dof_frictionloss")
-            self._armature = s.expand("dof_armature")
+            self._mass0 = self._x(m.body_mass.copy())
+            self._inertia0 = self._x(m.body_inertia.copy())
+            self._friction0 = self._x(m.geom_friction.copy())
+            self._frictionloss0 = self._x(m.dof_frictionloss.copy())
+            self._armature0 = self._x(m.dof_armature.copy())
+            self._robot_bodies_x = self._x(self._robot_bodies)
+            self._mass = ph.model_field("body_mass")
+            self._inertia = ph.model_field("body_inertia")
+            self._friction = ph.model_field("geom_friction")
+            self._frictionloss = ph.model_field("dof_frictionloss")
+            self._armature = ph.model_field("dof_armature")
             dmax = self.dr.action_delay_s[1]
             self._max_delay = int(math.floor(dmax / rb.timestep + 1e-9))
         else:
@@ -361,21 +389,23 @@ class LocomotionEnv:
 
         # per-env state
         N = self.num_envs
-        self.skill = np.zeros(N, dtype=np.int64)
-        self.target_vel = np.zeros((N, 2))
-        self.episode_step = np.zeros(N, dtype=np.int64)
-        self.episode_return = np.zeros(N)
-        self.target = np.tile(self.q_nominal, (N, 1))  # filtered PD target
-        self.prev_action = np.zeros((N, A))
-        self.delay = np.zeros(N, dtype=np.int64)  # physics steps
-        self._target_hist = np.zeros((self._delay_depth, N, A))  # [0] = newest control target
-        self.push_countdown = np.zeros(N, dtype=np.int64)
-        self.pol_hist = np.zeros((N, H, pf))
-        self.val_hist = np.zeros((N, H, vf))
-        self.amp_hist = np.zeros((N, self.amp_history, self.feature_spec.dim))
+        dev, f, i64 = ph.device, ph.dtype, xp.int64
+        self.skill = xp.zeros(N, dtype=i64, device=dev)
+        self.target_vel = xp.zeros((N, 2), dtype=f, device=dev)
+        self.episode_step = xp.zeros(N, dtype=i64, device=dev)
+        self.episode_return = xp.zeros(N, dtype=f, device=dev)
+        self.target = xp.tile(self.q_nominal, (N, 1))  # filtered PD target
+        self.prev_action = xp.zeros((N, A), dtype=f, device=dev)
+        self.delay = xp.zeros(N, dtype=i64, device=dev)  # physics steps
+        self._target_hist = xp.zeros((self._delay_depth, N, A), dtype=f, device=dev)  # [0] = newest control target
+        self.push_countdown = xp.zeros(N, dtype=i64, device=dev)
+        self.pol_hist = xp.zeros((N, H, pf), dtype=f, device=dev)
+        self.val_hist = xp.zeros((N, H, vf), dtype=f, device=dev)
+        self.amp_hist = xp.zeros((N, self.amp_history, self.feature_spec.dim), dtype=f, device=dev)
         self.always_terminal_value_obs = False  # info["terminal_value_obs"] only when some env timed out
-        self.reference_frame = np.full(N, -1, dtype=np.int64)  # dataset frame of the last RSI reset, -1: nominal
-        self.termination_counts = np.zeros(3, dtype=np.int64)  # height, tilt, contact (cumulative)
+        self.reference_frame = xp.full(N, -1, dtype=i64, device=dev)  # dataset frame of the last RSI reset, -1: nominal
+        self.termination_counts = xp.zeros(3, dtype=i64, device=dev)  # height, tilt, contact (cumulative)
+        self._rows = xp.arange(N, device=dev)
         self.total_steps = 0
         self.ref_frame = np.zeros(N, dtype=np.int64)  # MT: dataset frame the env tracks now
         if self.cfg.reference_tracking:
@@ -388,31 +418,62 @@ class LocomotionEnv:
     def action_dim(self) -> int:
         return self.num_actions
 
+    @property
+    def sim(self) -> Any:
+        """The :class:`mujoco.batch.Batch` of the mujoco backend (tools that read MuJoCo fields directly)."""
+        if not hasattr(self.physics, "sim"):
+            raise AttributeError(f"the {self.backend} backend has no mujoco.batch.Batch")
+        return self.physics.sim
+
+    @property
+    def _warn_count(self) -> np.ndarray:
+        return self.physics.warn_count
+
+    def _x(self, a: Any, dtype: Any = None) -> Any:
+        """A host array as an array of the physics backend (itself on the mujoco backend)."""
+        xp = self.physics.xp
+        if xp is np:
+            return a if dtype is None else np.asarray(a, dtype=dtype)
+        a = np.asarray(a)
+        if dtype is None:
+            dtype = self.physics.dtype if np.issubdtype(a.dtype, np.floating) else None
+        return xp.asarray(a, dtype=dtype, device=self.physics.device)
+
+    @staticmethod
+    def _host(a: Any) -> np.ndarray:
+        """A backend array as a host numpy copy (episode statistics, logs)."""
+        return a.copy() if isinstance(a, np.ndarray) else a.detach().cpu().numpy()
+
+    def _ids(self, mask: Any) -> Any:
+        return self.xp.nonzero(mask)[0]
+
     def reset(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Reset every environment; ``(obs, value_obs)``."""
-        self._reset_envs(np.arange(self.num_envs))
+        self._reset_envs(self._rows)
         return self._to_torch(self._policy_obs()), self._to_torch(self._value_obs())
 
     def observations(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Current ``(obs, value_obs)`` without stepping."""
         return self._to_torch(self._policy_obs()), self._to_torch(self._value_obs())
 
-    def amp_observation(self) -> np.ndarray:
-        """Current discriminator windows ``(N, H*D + S)`` (float64)."""
+    def amp_observation(self) -> Any:
+        """Current discriminator windows ``(N, H*D + S)`` (float64 numpy; float32 torch on the warp backend)."""
         return amp_observation(self.amp_hist, self.skill, self.num_skills)
 
     def step(self, actions: torch.Tensor | np.ndarray):
         """One control step of every environment (see the module docstring)."""
-        a = actions.detach().to("cpu", torch.float64).numpy() if isinstance(actions, torch.Tensor) else np.asarray(actions, dtype=np.float64)
-        if a.shape != (self.num_envs, self.num_actions):
-            raise ValueError(f"actions must be ({self.num_envs}, {self.num_actions}), got {a.shape}")
+        xp = self.xp
+        a = self._actions_in(actions)
+        if tuple(a.shape) != (self.num_envs, self.num_actions):
+            raise ValueError(f"actions must be ({self.num_envs}, {self.num_actions}), got {tuple(a.shape)}")
         cfg = self.cfg
-        a = np.clip(a, -cfg.action_clip, cfg.action_clip)
-        if not np.all(np.isfinite(a)):
-            raise PhysicsError("non-finite actions", np.flatnonzero(~np.isfinite(a).all(1)))
+        a = xp.clip(a, -cfg.action_clip, cfg.action_clip)
+        finite = xp.all(xp.isfinite(a), axis=1)
+        if not bool(xp.all(finite)):
+            raise PhysicsError("non-finite actions", self._host(self._ids(~finite)))
         raw_target = self.q_nominal + cfg.action_scale * a
         alpha = cfg.action_filter_alpha
-        self.target = np.clip(alpha * raw_target + (1.0 - alpha) * self.target, self.ctrl_lo, self.ctrl_hi)
+        self.target = xp.clip(alpha * raw_target + (1.0 - alpha) * self.target, self.ctrl_lo, self.ctrl_hi)
         self.prev_action = a
 
         if self.dr is not None:
@@ -422,20 +483,19 @@ class LocomotionEnv:
         self.total_steps += 1
 
         qpos, qvel = self._qpos, self._qvel
-        self._check_physics(qpos, qvel)
+        if cfg.physics_check:
+            self.physics.check(self.total_steps)
         all_ids = slice(None)
         feats = self._features(all_ids)
-        self.amp_hist[:, :-1] = self.amp_hist[:, 1:]
-        self.amp_hist[:, -1] = feats
-        quat = qpos[:, self.root_qpos + 3:self.root_qpos + 7]
-        quat = quat / np.linalg.norm(quat, axis=1, keepdims=True)
-        yaw = R.yaw_of_quat(quat)
-        c, s = np.cos(yaw), np.sin(yaw)
+        _shift_in(self.amp_hist, feats)
+        quat = X.normalize(qpos[:, self.root_qpos + 3:self.root_qpos + 7])
+        yaw = X.yaw_of_quat(quat)
+        c, s = xp.cos(yaw), xp.sin(yaw)
         v = qvel[:, self.root_dof:self.root_dof + 3]
-        v_local_xy = np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], axis=1)
-        task = np.maximum(1.0 - np.linalg.norm(self.target_vel - v_local_xy, axis=1), 0.0)
+        v_local_xy = xp.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], axis=1)
+        task = xp.clip(1.0 - xp.linalg.vector_norm(self.target_vel - v_local_xy, axis=1), 0.0, None)
         sd = self._sensordata
-        feet_contact = (sd[:, self._sensor["contact_feet"]] > 0).any(axis=1)
+        feet_contact = xp.any(sd[:, self._sensor["contact_feet"]] > 0, axis=1)
         if cfg.task_reward_requires_contact:
             task = task * feet_contact
         tracking = None
@@ -448,105 +508,89 @@ class LocomotionEnv:
         self.episode_return += task
 
         pol, val = self._frames(all_ids, quat, noise=True, yaw=(yaw, c, s))
-        self.pol_hist[:, :-1] = self.pol_hist[:, 1:]
-        self.pol_hist[:, -1] = pol
-        self.val_hist[:, :-1] = self.val_hist[:, 1:]
-        self.val_hist[:, -1] = val
+        _shift_in(self.pol_hist, pol)
+        _shift_in(self.val_hist, val)
         amp_obs = amp_observation(self.amp_hist, self.skill, self.num_skills)
         info: dict[str, Any] = {
             "amp_obs": self._to_torch(amp_obs),
             # sum |tau qdot| (W): actuator force of the last substep, joint velocity at the reached state
             "power": self._to_torch(mechanical_power(self._force, qvel[:, self.act_dof])),
-            "terminated": self._dev(torch.from_numpy(terminated)),
+            "terminated": self._tensor(terminated),
             "task_reward": self._to_torch(task),
-            "feet_contact": self._dev(torch.from_numpy(feet_contact)),
-            "skill": self._dev(torch.from_numpy(self.skill.copy())),
+            "feet_contact": self._tensor(feet_contact),
+            "skill": self._tensor(self.skill, copy=True),
         }
         if tracking is not None:
             info["tracking"] = {k: self._to_torch(v) for k, v in tracking.items()}
         if timeouts.any() or self.always_terminal_value_obs:
             info["terminal_value_obs"] = self._to_torch(self._value_obs())
-        done_ids = np.flatnonzero(dones)
-        info["episode_length"] = self.episode_step[done_ids].copy()
-        info["episode_return"] = self.episode_return[done_ids].copy()
-        info["episode_skill"] = self.skill[done_ids].copy()
-        info["episode_timeout"] = timeouts[done_ids].copy()
+        done_ids = self._ids(dones)
+        info["episode_length"] = self._host(self.episode_step[done_ids])
+        info["episode_return"] = self._host(self.episode_return[done_ids])
+        info["episode_skill"] = self._host(self.skill[done_ids])
+        info["episode_timeout"] = self._host(timeouts[done_ids])
         if len(done_ids):
             self._reset_envs(done_ids)
         return (
             self._to_torch(self._policy_obs()),
             self._to_torch(self._value_obs()),
             info["task_reward"],
-            self._dev(torch.from_numpy(dones)),
-            self._dev(torch.from_numpy(timeouts)),
+            self._tensor(dones),
+            self._tensor(timeouts),
             info,
         )
 
+    def _actions_in(self, actions: torch.Tensor | np.ndarray) -> Any:
+        """Actions as a backend array: float64 numpy (mujoco) or a float32 tensor on the physics device (warp)."""
+        if self.xp is np:
+            if isinstance(actions, torch.Tensor):
+                return actions.detach().to("cpu", torch.float64).numpy()
+            return np.asarray(actions, dtype=np.float64)
+        return torch.as_tensor(actions).detach().to(self.physics.device, self.physics.dtype)
+
     # ------------------------------------------------------------------ simulation
     def _simulate(self) -> None:
-        sub = self.substeps
+        xp, sub = self.xp, self.substeps
         hist = self._target_hist
-        hist[1:] = hist[:-1].copy()
+        hist[1:] = hist[:-1].copy() if xp is np else hist[:-1].clone()
         hist[0] = self.target
-        if self._max_delay == 0 or not np.any(self.delay):
-            self._ctrl[:] = self.target
-            self._sim_call(lambda: self.sim.step(nstep=sub, stage=_VEL))
+        if self._max_delay == 0 or not bool(xp.any(self.delay)):
+            self._ctrl[...] = self.target
+            self.physics.step(sub)
             return
-        rows = np.arange(self.num_envs)
         for k in range(sub):
             # the target commanded `delay` physics steps ago: control step back = ceil((delay - k) / sub)
-            back = np.maximum(0, -((k - self.delay) // sub))
-            self._ctrl[:] = hist[np.minimum(back, self._delay_depth - 1), rows]
-            self._sim_call(lambda: self.sim.step(nstep=1, stage=_VEL if k == sub - 1 else _NONE))
-
-    def _sim_call(self, fn) -> None:
-        try:
-            fn()
-        except mjbatch.SimulationError as e:
-            raise PhysicsError(f"MuJoCo error in environments {list(e.ids)[:8]}: {e}", e.ids) from None
-
-    def _check_physics(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
-        if not self.cfg.physics_check:
-            return
-        counts = self.sim.warning[:, _BAD_WARNINGS, 1].astype(np.int64)
-        bad = (counts > self._warn_count).any(axis=1)
-        bad |= ~np.isfinite(qpos).all(axis=1) | ~np.isfinite(qvel).all(axis=1)
-        self._warn_count = counts
-        if bad.any():
-            ids = np.flatnonzero(bad)
-            names = [w for w, i in zip(("BADQPOS", "BADQVEL", "BADQACC", "BADCTRL"), _BAD_WARNINGS)
-                     if (self.sim.warning[ids, i, 1] > 0).any()]
-            raise PhysicsError(
-                f"physics diverged in {len(ids)} environment(s) {ids[:8].tolist()} at env step {self.total_steps}"
-                f" (MuJoCo warnings: {', '.join(names) or 'none'}; non-finite state: "
-                f"{bool((~np.isfinite(qpos[ids])).any() or (~np.isfinite(qvel[ids])).any())})", ids)
+            back = xp.clip(-((k - self.delay) // sub), 0, self._delay_depth - 1)
+            self._ctrl[...] = hist[back, self._rows]
+            self.physics.step(1, finish=k == sub - 1)
 
     def termination_terms(self, quat: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """The termination rules at the current state, each ``(N,)`` bool: ``height``, ``tilt``, ``contact``."""
         if quat is None:
             a = self.root_qpos
-            quat = self._qpos[:, a + 3:a + 7]
-            quat = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+            quat = X.normalize(self._qpos[:, a + 3:a + 7])
         height = self._xpos[:, self.root_body, 2]
         x, y = quat[:, 1], quat[:, 2]
         cos_tilt = 1.0 - 2.0 * (x * x + y * y)  # world z component of the root's z axis
         sd = self._sensordata
         total = sd[:, self._sensor["contact_all"]]
-        allowed = sd[:, self._sensor["contact_allowed"]].sum(axis=1) if len(self._sensor["contact_allowed"]) else 0.0
+        allowed = self.xp.sum(sd[:, self._sensor["contact_allowed"]], axis=1) \
+            if len(self._sensor["contact_allowed"]) else 0.0
         return {"height": height < self.min_root_height, "tilt": cos_tilt < self.cos_max_tilt,
                 "contact": total - allowed > 0.5}
 
     def _terminated(self, quat: np.ndarray | None = None) -> np.ndarray:
         terms = self.termination_terms(quat)
-        self.termination_counts += np.array([terms[k].sum() for k in ("height", "tilt", "contact")])
+        xp = self.xp
+        self.termination_counts += xp.stack([xp.sum(xp.astype(terms[k], xp.int64)) for k in ("height", "tilt", "contact")])
         return terms["height"] | terms["tilt"] | terms["contact"]
 
     def contact_flags(self) -> dict[str, np.ndarray]:
         """Current contact counts: ``all`` (robot-world), ``allowed`` (N, K), ``feet`` (N, 2)."""
-        sd = self._sensordata
-        return {"all": sd[:, self._sensor["contact_all"]].copy(),
-                "allowed": sd[:, self._sensor["contact_allowed"]].copy(),
-                "feet": sd[:, self._sensor["contact_feet"]].copy()}
+        sd, xp = self._sensordata, self.xp
+        return {"all": xp.asarray(sd[:, self._sensor["contact_all"]], copy=True),
+                "allowed": xp.asarray(sd[:, self._sensor["contact_allowed"]], copy=True),
+                "feet": xp.asarray(sd[:, self._sensor["contact_feet"]], copy=True)}
 
     # ------------------------------------------------------------------ observations
     def _features(self, ids: np.ndarray) -> np.ndarray:
@@ -568,37 +612,42 @@ class LocomotionEnv:
         ori = self._orientation(quat, yaw_)
         lin = _rotate_z(qvel[:, self.root_dof:self.root_dof + 3], c, -s)
         ang = qvel[:, self.root_dof + 3:self.root_dof + 6]  # free joint: root body frame
-        value = np.concatenate([ori, q, qd, self.prev_action[ids], lin, ang], axis=1)
+        xp = self.xp
+        value = xp.concat([ori, q, qd, self.prev_action[ids], lin, ang], axis=1)
         if noise and self.dr is not None:
             n = q.shape[0]
             d = self.dr
-            q = q + self.rng.uniform(-d.noise_joint_pos, d.noise_joint_pos, q.shape)
-            qd = qd + self.rng.uniform(-d.noise_joint_vel, d.noise_joint_vel, qd.shape)
+            q = q + self.rng.uniform(-d.noise_joint_pos, d.noise_joint_pos, tuple(q.shape))
+            qd = qd + self.rng.uniform(-d.noise_joint_vel, d.noise_joint_vel, tuple(qd.shape))
             ori = ori + self.rng.uniform(-d.noise_orientation, d.noise_orientation, (n, ori.shape[1]))
-            ori = ori / np.linalg.norm(ori, axis=1, keepdims=True)
-        policy = np.concatenate([ori, q, qd, self.prev_action[ids]], axis=1)
+            ori = X.normalize(ori)
+        policy = xp.concat([ori, q, qd, self.prev_action[ids]], axis=1)
         return policy, value
 
-    def _orientation(self, quat: np.ndarray, yaw: np.ndarray | None = None) -> np.ndarray:
+    def _orientation(self, quat: Any, yaw: Any = None) -> Any:
         mode = self.cfg.base_orientation
+        xp = self.xp
         if mode == "quat_world":
             q = quat
         elif mode == "gravity":
-            return R.quat_rotate(R.quat_conj(quat), np.broadcast_to([0.0, 0.0, -1.0], (len(quat), 3)))
+            down = xp.zeros_like(quat[:, 1:])
+            down[:, 2] = -1.0
+            return X.quat_rotate_inv(quat, down)
         else:
-            yaw = R.yaw_of_quat(quat) if yaw is None else yaw
-            q = R.quat_mul(R.yaw_quat(-yaw), quat)
-        return np.where(q[:, :1] < 0, -q, q)
+            yaw = X.yaw_of_quat(quat) if yaw is None else yaw
+            q = X.quat_mul(X.yaw_quat(-yaw), quat)
+        return xp.where(q[:, :1] < 0, -q, q)
 
-    def _tail(self) -> np.ndarray:
+    def _tail(self) -> Any:
+        xp = self.xp
         parts = [self.target_vel]
         if self.skill_obs:
-            oh = np.zeros((self.num_envs, self.num_skills))
-            oh[np.arange(self.num_envs), self.skill] = 1.0
+            oh = xp.zeros((self.num_envs, self.num_skills), dtype=self.target_vel.dtype, device=self.physics.device)
+            oh[self._rows, self.skill] = 1.0
             parts.append(oh)
         if self.cfg.reference_tracking:
             parts.append(self._ref_q[self._ref_next(self.ref_frame)] - self.q_nominal)
-        return np.concatenate(parts, axis=1)
+        return xp.concat(parts, axis=1)
 
     # ------------------------------------------------------------------ MT: phase-indexed reference
     def _init_tracking(self) -> None:
@@ -647,14 +696,23 @@ class LocomotionEnv:
             "torque": (self._force ** 2).sum(1),
         }
 
-    def _policy_obs(self) -> np.ndarray:
-        return np.concatenate([self.pol_hist.reshape(self.num_envs, -1), self._tail()], axis=1)
+    def _policy_obs(self) -> Any:
+        return self.xp.concat([self.xp.reshape(self.pol_hist, (self.num_envs, -1)), self._tail()], axis=1)
 
-    def _value_obs(self) -> np.ndarray:
-        return np.concatenate([self.val_hist.reshape(self.num_envs, -1), self._tail()], axis=1)
+    def _value_obs(self) -> Any:
+        return self.xp.concat([self.xp.reshape(self.val_hist, (self.num_envs, -1)), self._tail()], axis=1)
 
-    def _to_torch(self, x: np.ndarray) -> torch.Tensor:
-        return self._dev(torch.from_numpy(x.astype(np.float32)))
+    def _to_torch(self, x: Any) -> torch.Tensor:
+        """float32 tensor on ``device`` (numpy: one host copy; a device tensor of the warp backend: as is)."""
+        if isinstance(x, np.ndarray):
+            return self._dev(torch.from_numpy(x.astype(np.float32)))
+        return x.to(self.device, torch.float32)
+
+    def _tensor(self, x: Any, copy: bool = False) -> torch.Tensor:
+        """A bool/int backend array as a tensor on ``device``, dtype kept."""
+        if isinstance(x, np.ndarray):
+            return self._dev(torch.from_numpy(x.copy() if copy else x))
+        return (x.clone() if copy else x).to(self.device)
 
     def _dev(self, t: torch.Tensor) -> torch.Tensor:
         return t if self.device.type == "cpu" else t.to(self.device)
@@ -678,38 +736,57 @@ class LocomotionEnv:
                 vmap[m.jnt_dofadr[jid]:m.jnt_dofadr[jid] + nv] = np.arange(dadr, dadr + nv)
             self._dataset_qpos_map = (qmap, vmap)
         qmap, vmap = self._dataset_qpos_map
-        out_q = np.tile(self.model.qpos0, (len(qpos), 1))
-        out_v = np.zeros((len(qvel), self.model.nv))
-        out_q[:, qmap >= 0] = qpos[:, qmap[qmap >= 0]]
-        out_v[:, vmap >= 0] = qvel[:, vmap[vmap >= 0]]
+        if isinstance(qpos, np.ndarray):
+            out_q = np.tile(self.model.qpos0, (len(qpos), 1))
+            out_v = np.zeros((len(qvel), self.model.nv))
+            out_q[:, qmap >= 0] = qpos[:, qmap[qmap >= 0]]
+            out_v[:, vmap >= 0] = qvel[:, vmap[vmap >= 0]]
+            return out_q, out_v
+        # device tensors (the warp backend's RSI states): the same map with device index arrays
+        xp, dev = X.namespace(qpos), qpos.device
+        dq, sq = (xp.asarray(np.flatnonzero(qmap >= 0), device=dev), xp.asarray(qmap[qmap >= 0], device=dev))
+        dv, sv = (xp.asarray(np.flatnonzero(vmap >= 0), device=dev), xp.asarray(vmap[vmap >= 0], device=dev))
+        out_q = xp.tile(xp.asarray(self.model.qpos0, dtype=qpos.dtype, device=dev), (qpos.shape[0], 1))
+        out_v = xp.zeros((qvel.shape[0], self.model.nv), dtype=qvel.dtype, device=dev)
+        out_q[:, dq] = qpos[:, sq]
+        out_v[:, dv] = qvel[:, sv]
         return out_q, out_v
+
+    def _like(self, a: Any, dtype: Any = None) -> Any:
+        """``a`` (host or device array) as an array of the backend, float arrays in the backend's float dtype."""
+        if self.xp is np:
+            return np.asarray(a, dtype=dtype)
+        t = torch.as_tensor(a, device=self.physics.device)
+        return t.to(self.physics.dtype) if dtype is float else t
 
     def _reset_envs(self, ids: np.ndarray, rsi: np.ndarray | None = None) -> None:
         """Reset envs ``ids``; ``rsi`` (bool per id) forces the reference/nominal choice."""
-        ids = np.asarray(ids, dtype=np.int64)
+        xp = self.xp
+        ids = self._like(ids)
         n = len(ids)
         if n == 0:
             return
         rng, cfg, m = self.rng, self.cfg, self.model
-        self.skill[ids] = self.skill_choices[rng.integers(0, len(self.skill_choices), n)]
+        self.skill[ids] = self._skill_choices_x[rng.integers(0, len(self.skill_choices), n)]
         self.target_vel[ids, 0] = rng.uniform(*cfg.target_vx, n)
         self.target_vel[ids, 1] = rng.uniform(*cfg.target_vy, n)
         if rsi is None:
-            rsi = rng.random(n) < cfg.rsi_prob if self.reference is not None else np.zeros(n, dtype=bool)
+            rsi = rng.random(n) < cfg.rsi_prob if self.reference is not None else xp.zeros(n, dtype=xp.bool)
+        rsi = self._like(rsi)
         if self.dr is not None:
             self._randomize_model(ids)
 
-        qpos = np.tile(self.nominal_qpos, (n, 1))
-        qvel = np.zeros((n, m.nv))
-        r = np.flatnonzero(rsi)
+        qpos = xp.tile(self.nominal_qpos, (n, 1))
+        qvel = xp.zeros((n, m.nv), dtype=qpos.dtype, device=self.physics.device)
+        r = self._ids(rsi)
         ref = None
         if len(r):
-            ref = self.reference.states(len(r), skill=self.skill[ids[r]])
-            qpos[r], qvel[r] = self._dataset_qpos(np.asarray(ref.qpos, dtype=float), np.asarray(ref.qvel, dtype=float))
+            ref = self.reference.states(len(r), skill=self._host(self.skill[ids[r]]))
+            qpos[r], qvel[r] = self._dataset_qpos(self._like(ref.qpos, float), self._like(ref.qvel, float))
             qpos[r, self.root_qpos:self.root_qpos + 2] = 0.0
         self.reference_frame[ids] = -1
         if len(r):
-            self.reference_frame[ids[r]] = np.asarray(ref.frame)
+            self.reference_frame[ids[r]] = self._like(ref.frame)
         if cfg.reference_tracking:  # MT: RSI envs track from their frame, the others from a clip's start
             for k in np.flatnonzero(~rsi):
                 c = rng.choice(self._clips_of_skill[self.skill[ids[k]]])
@@ -719,28 +796,28 @@ class LocomotionEnv:
         a, v = self.root_qpos, self.root_dof
         if cfg.random_heading:
             yaw = rng.uniform(-np.pi, np.pi, n)
-            qpos[:, a + 3:a + 7] = R.normalize(R.quat_mul(R.yaw_quat(yaw), qpos[:, a + 3:a + 7]))
-            qvel[:, v:v + 3] = _rotate_z(qvel[:, v:v + 3], np.cos(yaw), np.sin(yaw))  # world-frame linear velocity
+            qpos[:, a + 3:a + 7] = X.normalize(X.quat_mul(X.yaw_quat(yaw), qpos[:, a + 3:a + 7]))
+            qvel[:, v:v + 3] = _rotate_z(qvel[:, v:v + 3], xp.cos(yaw), xp.sin(yaw))  # world-frame linear velocity
 
-        self.sim.reset(ids, stage=_NONE)
+        self.physics.reset(ids)
         self._qpos[ids] = qpos
         self._qvel[ids] = qvel
-        target = np.tile(self.q_nominal, (n, 1))
-        prev = np.zeros((n, self.num_actions))
+        target = xp.tile(self.q_nominal, (n, 1))
+        prev = xp.zeros_like(target)
         if len(r):
-            target[r] = np.clip(qpos[r][:, self.act_qpos], self.ctrl_lo, self.ctrl_hi)
-            prev[r] = np.clip((target[r] - self.q_nominal) / cfg.action_scale, -cfg.action_clip, cfg.action_clip)
+            target[r] = xp.clip(qpos[r][:, self.act_qpos], self.ctrl_lo, self.ctrl_hi)
+            prev[r] = xp.clip((target[r] - self.q_nominal) / cfg.action_scale, -cfg.action_clip, cfg.action_clip)
         self.target[ids] = target
         self.prev_action[ids] = prev
         self._target_hist[:, ids] = target
         self._ctrl[ids] = target
-        self._sim_call(lambda: self.sim.forward(ids, stage=_VEL))
-        self._warn_count[ids] = self.sim.warning[ids][:, _BAD_WARNINGS, 1]
+        self.physics.forward(ids, rebaseline=True)
 
         feats = self._features(ids)
-        hist = np.repeat(feats[:, None], self.amp_history, axis=1)
+        hist = xp.zeros((n, self.amp_history, feats.shape[1]), dtype=feats.dtype, device=self.physics.device) \
+            + feats[:, None]
         if ref is not None:
-            hist[r] = np.asarray(ref.feature_history, dtype=float)[:, -self.amp_history:]
+            hist[r] = self._like(ref.feature_history, float)[:, -self.amp_history:]
         self.amp_hist[ids] = hist
         quat = qpos[:, a + 3:a + 7]
         pol, val = self._frames(ids, quat, noise=True)
@@ -750,87 +827,88 @@ class LocomotionEnv:
         self.episode_return[ids] = 0.0
         if self.dr is not None:
             lo, hi = self.dr.action_delay_s
-            self.delay[ids] = np.floor(rng.uniform(lo, hi, n) / self.robot.timestep + 1e-9).astype(np.int64)
-            self.delay[ids] = np.minimum(self.delay[ids], self._max_delay)
+            delay = xp.astype(xp.floor(rng.uniform(lo, hi, n) / self.robot.timestep + 1e-9), xp.int64)
+            self.delay[ids] = xp.clip(delay, 0, self._max_delay)
             self.push_countdown[ids] = self._push_interval(n)
 
     def reset_to(self, ids: Sequence[int], rsi: bool) -> None:
         """Reset ``ids`` from reference states (``rsi=True``) or the nominal pose (tests and tools)."""
-        ids = np.asarray(ids, dtype=np.int64)
-        self._reset_envs(ids, np.full(len(ids), bool(rsi)))
+        ids = self._like(np.asarray(ids, dtype=np.int64))
+        self._reset_envs(ids, self._like(np.full(len(ids), bool(rsi))))
 
     def set_state(self, ids: Sequence[int], qpos: np.ndarray, qvel: np.ndarray | None = None) -> None:
         """Overwrite the state of ``ids`` (this model's layout) and recompute derived quantities and histories."""
-        ids = np.asarray(ids, dtype=np.int64)
-        self._qpos[ids] = qpos
-        self._qvel[ids] = 0.0 if qvel is None else qvel
-        self._sim_call(lambda: self.sim.forward(ids, stage=_VEL))
+        ids = self._like(np.asarray(ids, dtype=np.int64))
+        self._qpos[ids] = self._like(qpos, float)
+        self._qvel[ids] = 0.0 if qvel is None else self._like(qvel, float)
+        self.physics.forward(ids)
         feats = self._features(ids)
         self.amp_hist[ids] = feats[:, None]
         a = self.root_qpos
-        pol, val = self._frames(ids, self._qpos[ids, a + 3:a + 7], noise=False)
+        pol, val = self._frames(ids, X.normalize(self._qpos[ids, a + 3:a + 7]), noise=False)
         self.pol_hist[ids] = pol[:, None]
         self.val_hist[ids] = val[:, None]
 
     # ------------------------------------------------------------------ domain randomization
-    def _push_interval(self, n: int) -> np.ndarray:
+    def _push_interval(self, n: int) -> Any:
+        xp = self.xp
         lo, hi = self.dr.push_interval_s
-        return np.maximum(1, np.round(self.rng.uniform(lo, hi, n) / self.control_dt)).astype(np.int64)
+        return xp.astype(xp.clip(xp.round(self.rng.uniform(lo, hi, n) / self.control_dt), 1, None), xp.int64)
 
     def _apply_pushes(self) -> None:
         self.push_countdown -= 1
-        ids = np.flatnonzero(self.push_countdown <= 0)
+        ids = self._ids(self.push_countdown <= 0)
         if len(ids) == 0:
             return
         lo, hi = self.dr.push_velocity
         v = self.root_dof
         self._qvel[ids, v:v + 2] += self.rng.uniform(lo, hi, (len(ids), 2))
         self.push_countdown[ids] = self._push_interval(len(ids))
-        self._sim_call(lambda: self.sim.forward(ids, stage=_VEL))
+        self.physics.forward(ids)
 
-    def _randomize_model(self, ids: np.ndarray) -> None:
-        d, rng, n = self.dr, self.rng, len(ids)
-        bodies = self._robot_bodies
-        scale = np.ones((n, self.model.nbody))
+    def _randomize_model(self, ids: Any) -> None:
+        xp, d, rng, n = self.xp, self.dr, self.rng, len(ids)
+        bodies = self._robot_bodies_x
+        scale = xp.ones((n, self.model.nbody), dtype=self._mass0.dtype, device=self.physics.device)
         scale[:, bodies] = rng.uniform(*d.link_mass_scale, (n, len(bodies)))
         mass = self._mass0[None] * scale
-        mass[:, self.root_body] = np.maximum(mass[:, self.root_body] + rng.uniform(*d.root_mass_add, n), 0.1 * self._mass0[self.root_body])
-        ratio = np.where(self._mass0[None] > 0, mass / np.maximum(self._mass0[None], 1e-12), 1.0)
+        mass[:, self.root_body] = xp.clip(mass[:, self.root_body] + rng.uniform(*d.root_mass_add, n),
+                                          0.1 * float(self._mass0[self.root_body]), None)
+        ratio = xp.where(self._mass0[None] > 0, mass / xp.clip(self._mass0[None], 1e-12, None), 1.0)
         self._mass[ids] = mass
         self._inertia[ids] = self._inertia0[None] * ratio[:, :, None]
-        fr = np.repeat(self._friction0[None], n, axis=0)
+        fr = xp.tile(self._friction0[None], (n, 1, 1))
         fr[:, :, 0] = rng.uniform(*d.floor_friction, (n, 1))
         self._friction[ids] = fr
         self._frictionloss[ids] = self._frictionloss0[None] * rng.uniform(*d.frictionloss_scale, (n, self.model.nv))
         self._armature[ids] = self._armature0[None] * rng.uniform(*d.armature_scale, (n, self.model.nv))
-        self._sim_call(lambda: self.sim.set_const(ids))
+        self.physics.set_const(ids)
 
     # ------------------------------------------------------------------ state for checkpoints
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue bit-identically (simulation rows, histories, RNG)."""
+        copy = (lambda a: a.copy()) if self.xp is np else (lambda a: a.clone())
         return {
-            "sim_state": self.sim.state.copy(),
-            "arrays": {k: getattr(self, k).copy() for k in (
+            "sim_state": self.physics.get_state(),
+            "arrays": {k: copy(getattr(self, k)) for k in (
                 "skill", "target_vel", "episode_step", "episode_return", "target", "prev_action", "delay",
                 "_target_hist", "push_countdown", "pol_hist", "val_hist", "amp_hist", "_warn_count",
                 "reference_frame", "termination_counts", "ref_frame")},
             "model_fields": None if self.dr is None else {
-                k: getattr(self, k).copy() for k in ("_mass", "_inertia", "_friction", "_frictionloss", "_armature")},
+                k: copy(getattr(self, k)) for k in ("_mass", "_inertia", "_friction", "_frictionloss", "_armature")},
             "rng": self.rng.bit_generator.state,
             "reference_rng": None if self.reference is None else self.reference.rng.bit_generator.state,
             "total_steps": self.total_steps,
         }
 
     def set_state_dict(self, state: dict[str, Any]) -> None:
-        self.sim.state[:] = state["sim_state"]
         for k, v in state["arrays"].items():
-            getattr(self, k)[...] = v
+            getattr(self, k)[...] = v if self.xp is np else self._like(v)
         if self.dr is not None and state["model_fields"] is not None:
             for k, v in state["model_fields"].items():
-                getattr(self, k)[...] = v
-            self._sim_call(lambda: self.sim.set_const())
+                getattr(self, k)[...] = v if self.xp is np else self._like(v)
+        self.physics.set_state(state["sim_state"])  # recomputes constants and derived fields
         self.rng.bit_generator.state = state["rng"]
         if self.reference is not None and state["reference_rng"] is not None:
             self.reference.rng.bit_generator.state = state["reference_rng"]
         self.total_steps = int(state["total_steps"])
-        self._sim_call(lambda: self.sim.forward(stage=_VEL))
