@@ -357,6 +357,50 @@ def runs(flags: np.ndarray) -> list[list[int]]:
     return [[int(s), int(e)] for s, e in zip(starts, ends)]
 
 
+@dataclass(frozen=True)
+class GaitStats:
+    """Contact-pattern statistics of a two-foot trajectory (:func:`gait_statistics`).
+
+    ``duty_factor``: share of frames each foot is in contact; ``steps``: touchdowns
+    (either foot); ``cadence``: touchdowns a minute between the first and the last
+    (None with fewer than 2); ``stance_s``/``swing_s``: mean duration (s) of
+    complete contact / air phases (not touching the ends), None when there is none;
+    ``double_support``, ``flight``: share of frames with both / no feet down.
+    """
+
+    duty_factor: tuple[float, float]
+    steps: int
+    cadence: float | None
+    stance_s: float | None
+    swing_s: float | None
+    double_support: float
+    flight: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: _jsonable(getattr(self, f.name)) for f in fields(self)}
+
+
+def gait_statistics(contact: np.ndarray, fps: float) -> GaitStats:
+    """:class:`GaitStats` of ``contact`` ``(T, 2)`` booleans (left, right) sampled at ``fps``."""
+    c = np.asarray(contact, dtype=bool)
+    if c.ndim != 2 or c.shape[1] != 2 or len(c) == 0:
+        raise ValueError(f"contact must be (T, 2) booleans, got shape {c.shape}")
+    onsets = np.sort(np.concatenate([np.flatnonzero(~c[:-1, i] & c[1:, i]) + 1 for i in range(2)]))
+    cadence = float((onsets.size - 1) / ((onsets[-1] - onsets[0]) / fps) * 60.0) \
+        if onsets.size >= 2 and onsets[-1] > onsets[0] else None
+
+    def inner(flags: np.ndarray) -> list[int]:  # lengths of the runs that start and end inside the trajectory
+        return [e - s for s, e in runs(flags) if s > 0 and e < len(flags)]
+
+    stance = sum((inner(c[:, i]) for i in range(2)), [])
+    swing = sum((inner(~c[:, i]) for i in range(2)), [])
+    return GaitStats(
+        duty_factor=(float(c[:, 0].mean()), float(c[:, 1].mean())), steps=int(onsets.size), cadence=cadence,
+        stance_s=float(np.mean(stance)) / fps if stance else None,
+        swing_s=float(np.mean(swing)) / fps if swing else None,
+        double_support=float((c[:, 0] & c[:, 1]).mean()), flight=float((~c[:, 0] & ~c[:, 1]).mean()))
+
+
 def _argmax2(a: np.ndarray) -> tuple[float, int | None, int | None]:
     """(max, row, column) of |a|; (0, None, None) when empty."""
     if a.size == 0:
@@ -626,11 +670,9 @@ def evaluate_clip(
 
     # ---- gait
     intervals = {s: runs(contact[:, i]) for i, s in enumerate(SIDES)}
-    duty = {s: float(contact[:, i].mean()) for i, s in enumerate(SIDES)}
-    onsets = np.sort(np.concatenate([np.flatnonzero(~contact[:-1, i] & contact[1:, i]) + 1 for i in range(2)]))
-    steps = int(onsets.size)
-    cadence = float((steps - 1) / ((onsets[-1] - onsets[0]) / fps) * 60.0) if steps >= 2 and onsets[-1] > onsets[0] \
-        else None
+    gait = gait_statistics(contact, fps)
+    duty = {s: gait.duty_factor[i] for i, s in enumerate(SIDES)}
+    steps, cadence = gait.steps, gait.cadence
     if T > 1:
         v_xy = np.gradient(np.asarray(clip.root_pos)[:, :2], 1.0 / fps, axis=0)
         yaw = R.yaw_of_quat(np.asarray(clip.root_quat))

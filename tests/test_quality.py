@@ -416,3 +416,27 @@ def test_parsers_register():
     assert args.func is commands_qc.cmd_validate and args.strict
     args = p.parse_args(["view", "x.h5", "--save", "o.rrd"])
     assert args.func is commands_qc.cmd_view and args.save == "o.rrd"
+
+
+def test_gait_statistics_on_a_constructed_walk():
+    from motionkit.quality import gait_statistics
+
+    fps, period, T = 30.0, 30, 300
+    t = np.arange(T)
+    left = (t % period) < 18                     # 0.6 s stance, 0.4 s swing, 1 s stride
+    right = ((t + 15) % period) < 18             # half a stride later
+    g = gait_statistics(np.stack([left, right], axis=1), fps)
+    assert g.duty_factor == (pytest.approx(0.6), pytest.approx(0.6))
+    assert g.cadence == pytest.approx(120.0)     # two touchdowns a stride of 1 s
+    assert g.stance_s == pytest.approx(0.6) and g.swing_s == pytest.approx(0.4)
+    assert g.double_support == pytest.approx(6 / 30) and g.flight == 0.0  # 3 frames, twice a stride
+    # a hop: both feet together, 0.2 s flights
+    hop = (t % 10) < 4
+    h = gait_statistics(np.stack([hop, hop], axis=1), fps)
+    assert h.flight == pytest.approx(0.6) and h.double_support == pytest.approx(0.4)
+    assert h.steps == 2 * (T // 10 - 1)          # touchdowns after the first stance (both feet count)
+    # standing: no steps, no cadence, no complete phases
+    s = gait_statistics(np.ones((50, 2), dtype=bool), fps)
+    assert s.steps == 0 and s.cadence is None and s.stance_s is None and s.swing_s is None
+    with pytest.raises(ValueError):
+        gait_statistics(np.ones((5, 3), dtype=bool), fps)
