@@ -1,8 +1,8 @@
 """The ``trainer`` command line.
 
     trainer fit DATASET.h5 --robot ROBOT [--config FILE|NAME] [--set section.key=value ...]
-                [--envs N] [--iterations N] [--device cpu|cuda] [--seed S] [--out runs/NAME]
-                [--resume] [--force]
+                [--envs N] [--iterations N] [--device cpu|cuda] [--backend mujoco|warp] [--seed S]
+                [--out runs/NAME] [--resume] [--force]
     trainer rollout RUN_OR_CHECKPOINT DATASET.h5 [--envs N] [--steps N] [--stochastic] [--rrd FILE]
                 [--png FILE [--png-every N]] [--force]
     trainer eval RUN_OR_CHECKPOINT [...] [--episodes N] [--dr] [--skills NAME ...] [--dataset DATASET.h5] [--out DIR]
@@ -57,6 +57,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         overrides.append(f"train.iterations={args.iterations}")
     if args.device is not None:
         overrides.append(f'train.device="{args.device}"')
+    if getattr(args, "backend", None) is not None:
+        overrides.append(f'env.backend="{args.backend}"')
     if args.seed is not None:
         overrides.append(f"train.seed={args.seed}")
 
@@ -191,6 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--envs", type=int, default=None, help="number of environments (env.num_envs)")
     f.add_argument("--iterations", type=int, default=None, help="total iterations (train.iterations)")
     f.add_argument("--device", choices=["cpu", "cuda"], default=None, help="torch device (train.device)")
+    f.add_argument("--backend", choices=["mujoco", "warp"], default=None,
+                   help="physics backend (env.backend): mujoco = MuJoCo C on the host, warp = MuJoCo Warp on --device")
     f.add_argument("--seed", type=int, default=None, help="random seed (train.seed)")
     f.add_argument("--out", default=None, help="run directory (default runs/<dataset>_<robot>)")
     f.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")

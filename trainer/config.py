@@ -59,7 +59,8 @@ class EnvConfig:
     # (minus nominal) are appended to policy and value observations; info["tracking"] has the MT reward terms
     reference_tracking: bool = False
     # stepping
-    threads: int = 2  # physics threads
+    threads: int = 2  # physics threads (mujoco backend)
+    backend: str = "mujoco"  # physics: mujoco (MuJoCo C, host) | warp (MuJoCo Warp on train.device; the [warp] extra)
     physics_check: bool = True  # raise PhysicsError on MuJoCo warnings / non-finite state
 
 
@@ -289,6 +290,8 @@ def resolve(
 def validate(cfg: TrainConfig) -> None:
     """Cross-field checks; each problem is one ConfigError line."""
     e, t, d = cfg.env, cfg.train, cfg.domain_rand
+    if e.backend not in ("mujoco", "warp"):
+        raise ConfigError(f"env.backend must be mujoco or warp, not '{e.backend}'")
     if e.base_orientation not in ("quat_heading", "quat_world", "gravity"):
         raise ConfigError(f"env.base_orientation must be quat_heading, quat_world or gravity, not '{e.base_orientation}'")
     if not 0.0 < e.action_filter_alpha <= 1.0:

@@ -179,7 +179,7 @@ class Trainer:
             self.robot, cfg.env, features=ds.layout.names, amp_history=ds.history, num_skills=S,
             skills=self.skill_ids, skill_obs=t.mode != "ss",
             reference=self.rsi_loader if cfg.env.rsi_prob > 0 or cfg.env.reference_tracking else None,
-            domain_rand=cfg.domain_rand, seed=seed + 3, device=self.device,
+            domain_rand=cfg.domain_rand, seed=seed + 3, device=self.device, backend=cfg.env.backend,
         )
         env = self.env
         self.hd = ds.history * ds.feature_dim
