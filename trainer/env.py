@@ -887,7 +887,7 @@ class LocomotionEnv:
     # ------------------------------------------------------------------ state for checkpoints
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue bit-identically (simulation rows, histories, RNG)."""
-        copy = (lambda a: a.copy()) if self.xp is np else (lambda a: a.clone())
+        copy = (lambda a: a.copy() if isinstance(a, np.ndarray) else a.clone())  # MT tables stay numpy
         return {
             "sim_state": self.physics.get_state(),
             "arrays": {k: copy(getattr(self, k)) for k in (
@@ -903,7 +903,8 @@ class LocomotionEnv:
 
     def set_state_dict(self, state: dict[str, Any]) -> None:
         for k, v in state["arrays"].items():
-            getattr(self, k)[...] = v if self.xp is np else self._like(v)
+            dst = getattr(self, k)
+            dst[...] = v if isinstance(dst, np.ndarray) else self._like(v)
         if self.dr is not None and state["model_fields"] is not None:
             for k, v in state["model_fields"].items():
                 getattr(self, k)[...] = v if self.xp is np else self._like(v)
