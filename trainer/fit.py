@@ -385,7 +385,7 @@ class Trainer:
             "env": self.env.get_state(),
             "obs": None if self.obs is None else (self.obs.cpu(), self.value_obs.cpu()),
             "torch_rng": torch.get_rng_state(),
-            "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+            "cuda_rng": self._cuda_rng_state(),
             "ref_rng": self.ref_loader.rng.bit_generator.state,
             "episode_lengths": list(self.episode_lengths),
             "episode_returns": list(self.episode_returns),
@@ -399,8 +399,10 @@ class Trainer:
         (and a single process) also restores its local state: simulations,
         observations, episode statistics and every random generator, so a
         resumed run equals the uninterrupted one. Ranks > 0 have no local
-        state in the checkpoint: their environments start new episodes and
-        their generators are reseeded from (seed, rank, iteration).
+        state in the checkpoint: their environments start new episodes (the
+        environment's generator continues from its start-of-run seed), torch's
+        and the dataset loaders' generators are reseeded from (seed, rank,
+        iteration).
         """
         if ck.get("format") != "trainer.checkpoint":
             raise MotionkitError("not a trainer checkpoint")
@@ -427,16 +429,28 @@ class Trainer:
             self.obs, self.value_obs = (x.to(self.device) for x in ck["obs"])
         torch.set_rng_state(ck["torch_rng"])
         if ck.get("cuda_rng") is not None and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(ck["cuda_rng"])
+            if self.parallel.enabled:  # rank 0 touches only its own GPU (cuda:0)
+                if self.device.type == "cuda":
+                    torch.cuda.set_rng_state(ck["cuda_rng"][0], self.device)
+            else:
+                torch.cuda.set_rng_state_all(ck["cuda_rng"])
         self.ref_loader.rng.bit_generator.state = ck["ref_rng"]
         self.episode_lengths.extend(ck["episode_lengths"])
         self.episode_returns.extend(ck["episode_returns"])
 
     def _reseed(self, seed: int) -> None:
-        """New random streams (torch, reference windows, RSI states, environment) from one seed, as at start."""
+        """New torch, reference-window and RSI-state streams from one seed (the offsets used at the start)."""
         torch.manual_seed(seed)
-        for loader_or_env, offset in ((self.ref_loader, 1), (self.rsi_loader, 2), (self.env, 3)):
-            loader_or_env.rng.bit_generator.state = np.random.default_rng(seed + offset).bit_generator.state
+        for loader, offset in ((self.ref_loader, 1), (self.rsi_loader, 2)):
+            loader.rng.bit_generator.state = np.random.default_rng(seed + offset).bit_generator.state
+
+    def _cuda_rng_state(self) -> list[torch.Tensor] | None:
+        """CUDA generator states: every device's in one process, only its own GPU's in a data-parallel rank."""
+        if not torch.cuda.is_available():
+            return None
+        if self.parallel.enabled:  # get_rng_state_all would open a CUDA context on every GPU of the node
+            return [torch.cuda.get_rng_state(self.device)] if self.device.type == "cuda" else None
+        return torch.cuda.get_rng_state_all()
 
     def save_checkpoint(self) -> Path | None:
         if self.out_dir is None:
