@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -180,6 +181,15 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         c.print(msg.rstrip(";"), highlight=False)
     else:
         c.print("noise substitution: none", highlight=False)
+    if ds.cycles:
+        cy = ds.cycles
+        c.print(f"[bold]cycles[/bold] (MT): every clip cut to its most periodic segment (min {cy['min_s']:g} s, "
+                f"max {cy['max_s']:g} s, tolerance {cy['tolerance']:g})", highlight=False)
+        for k in cy["clips"]:
+            c.print(f"  {escape(k['clip'])}: frames [{k['start']}, {k['stop']}) of {k['frames']} "
+                    f"({k['period_s']:.2f} s), score {k['score']:.3f}, loop moves the root "
+                    f"({k['loop_displacement'][0]:+.2f}, {k['loop_displacement'][1]:+.2f}) m, "
+                    f"{math.degrees(k['loop_yaw']):+.1f} deg", highlight=False, soft_wrap=True)
 
     if args.columns:
         t = Table(title="feature columns")

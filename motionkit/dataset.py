@@ -62,6 +62,11 @@ DATASETS: dict[str, tuple[tuple[str, ...], str, str]] = {
     "feature_std": (("D",), "f", "standard deviation of each feature column over all frames (not floored)"),
     "noise_columns": (("D",), "b", "true for columns replaced by noise"),
 }
+# Optional (absent from files packed before they existed; readers get None / {}): name -> (shape, kind, unit)
+OPTIONAL_DATASETS: dict[str, tuple[tuple[str, ...], str, str]] = {
+    "foot_contact": (("N", "2"), "b", "left/right foot contact of the clip (robot clip foot_contact)"),
+}
+OPTIONAL_ATTRS = ("cycles",)  # JSON: the [cycles] cut of every clip (MT baseline), {} without
 
 
 @dataclass
@@ -108,6 +113,8 @@ class AmpDataset:
     spec_path: str = ""
     quality: dict[str, Any] = field(default_factory=dict)
     motionkit_version: str = __version__
+    foot_contact: np.ndarray | None = None  # (N, 2) bool, left/right; None in files packed before it existed
+    cycles: dict[str, Any] = field(default_factory=dict)  # {criterion, min_s, max_s, tolerance, clips: [...]}
     path: Path | None = None
 
     # ------------------------------------------------------------------ sizes
@@ -165,8 +172,11 @@ class AmpDataset:
         dims = {"N": N, "D": D, "C": C, "W": W, "S": S, "O": self.obs_dim,
                 "Q": self.qpos.shape[-1] if self.qpos.ndim == 2 else -1,
                 "V": self.qvel.shape[-1] if self.qvel.ndim == 2 else -1}
-        for name, (pattern, _, _) in DATASETS.items():
+        dims["2"] = 2
+        for name, (pattern, _, _) in {**DATASETS, **OPTIONAL_DATASETS}.items():
             arr = getattr(self, name)
+            if arr is None and name in OPTIONAL_DATASETS:
+                continue
             shape = (len(arr),) if isinstance(arr, list) else np.shape(arr)
             want = tuple(dims[p] for p in pattern)
             if shape != want:
@@ -242,8 +252,12 @@ def write_dataset(ds: AmpDataset, path: str | Path, force: bool = False) -> Path
             a["spec_path"] = ds.spec_path
             a["quality"] = json.dumps(ds.quality, sort_keys=True)
             a["motionkit_version"] = ds.motionkit_version
-            for name, (_, kind, unit) in DATASETS.items():
+            if ds.cycles:
+                a["cycles"] = json.dumps(ds.cycles, sort_keys=True)
+            for name, (_, kind, unit) in {**DATASETS, **OPTIONAL_DATASETS}.items():
                 arr = getattr(ds, name)
+                if arr is None:
+                    continue
                 if kind == "S":
                     data = _str_array(list(arr))
                 elif kind == "i":
@@ -287,6 +301,8 @@ def read_dataset(path: str | Path) -> AmpDataset:
                     arrays[name] = [x.decode() if isinstance(x, bytes) else str(x) for x in raw]
                 else:
                     arrays[name] = raw
+            for name in OPTIONAL_DATASETS:
+                arrays[name] = np.asarray(f[name][()], dtype=bool) if name in f else None
         except (OSError, KeyError, ValueError) as e:
             raise SchemaError(f"corrupt or truncated dataset '{name}' ({str(e).splitlines()[0]})", path) from None
         try:
@@ -313,6 +329,7 @@ def read_dataset(path: str | Path) -> AmpDataset:
             spec_path=_attr_str(f, "spec_path"),
             quality=_json_attr(f, "quality", path),
             motionkit_version=_attr_str(f, "motionkit_version"),
+            cycles=_json_attr(f, "cycles", path) if "cycles" in f.attrs else {},
             path=path,
             **arrays,
         )

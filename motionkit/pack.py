@@ -9,6 +9,11 @@ replaces the named joint groups by Gaussian noise, cuts the AMP windows and
 writes a :class:`~motionkit.dataset.AmpDataset` atomically. Everything that
 can be wrong with a spec is checked before anything is written.
 
+With ``[cycles]`` in the spec (the MT baseline's datasets) every clip is first
+cut to its most periodic segment ``[a, b)`` (:func:`find_cycle`): the one whose
+end state (frame ``b``, the frame after the segment) best matches its start
+state (frame ``a``), so that looping ``a .. b-1`` is seamless.
+
 Spec format and dataset schema: ``docs/dataset.md``.
 """
 
@@ -33,8 +38,9 @@ from motionkit.features import (
 
 _SPEC_KEYS = {
     "name", "description", "robot", "features", "extra_features", "history", "fps", "clips_dir", "manifest",
-    "exclude_failed", "quality_thresholds", "condition_on_skill", "noise", "skill",
+    "exclude_failed", "quality_thresholds", "condition_on_skill", "noise", "skill", "cycles",
 }
+_CYCLE_KEYS = {"min_s", "max_s", "tolerance"}
 _NOISE_KEYS = {"groups", "sigma", "seed", "correlation_s"}
 _SKILL_KEYS = {"name", "clips", "label", "standin"}
 
@@ -62,6 +68,15 @@ class NoiseSpec:
     correlation_s: float = 0.0  # 0: independent draws per frame; > 0: AR(1) noise with this time constant
 
 
+@dataclass(frozen=True)
+class CycleSpec:
+    """Cut every clip to its most periodic segment (MT baseline; criterion in :func:`find_cycle`)."""
+
+    min_s: float = 0.6  # shortest segment (s): about one gait cycle (two steps) of a human run
+    max_s: float = 0.0  # longest segment (s); 0: up to the whole clip
+    tolerance: float = 0.02  # segments scoring within this of the best count as equally periodic; the longest wins
+
+
 @dataclass
 class DatasetSpec:
     """A parsed dataset spec. Build with :meth:`load` or :meth:`from_text`."""
@@ -80,6 +95,7 @@ class DatasetSpec:
     quality_thresholds: Path | None = None
     condition_on_skill: bool = True
     noise: NoiseSpec | None = None
+    cycles: CycleSpec | None = None
     path: Path | None = None
     text: str = ""
 
@@ -174,6 +190,26 @@ class DatasetSpec:
             noise = NoiseSpec(groups=groups, sigma=sigma, seed=int(get(n, "seed", int, 0, "[noise] ")),
                               correlation_s=corr)
 
+        cycles = None
+        if "cycles" in raw:
+            c = raw["cycles"]
+            if c is True:
+                cycles = CycleSpec()
+            elif isinstance(c, dict):
+                bad = sorted(set(c) - _CYCLE_KEYS)
+                if bad:
+                    raise err(f"[cycles]: unknown keys {bad} (known: {', '.join(sorted(_CYCLE_KEYS))})")
+                vals = {k: float(get(c, k, (int, float), getattr(CycleSpec, k), "[cycles] ")) for k in _CYCLE_KEYS}
+                if not (math.isfinite(vals["min_s"]) and vals["min_s"] > 0):
+                    raise err(f"[cycles] 'min_s' must be positive, got {vals['min_s']}")
+                if not math.isfinite(vals["max_s"]) or vals["max_s"] < 0 or 0 < vals["max_s"] < vals["min_s"]:
+                    raise err(f"[cycles] 'max_s' must be 0 (no limit) or >= min_s, got {vals['max_s']}")
+                if not (math.isfinite(vals["tolerance"]) and vals["tolerance"] >= 0):
+                    raise err(f"[cycles] 'tolerance' must be >= 0, got {vals['tolerance']}")
+                cycles = CycleSpec(**vals)
+            elif c is not False:
+                raise err(f"'cycles' must be true, false or a table ([cycles]), got {c!r}")
+
         raw_skills = raw.get("skill", [])
         if not isinstance(raw_skills, list) or not raw_skills:
             raise err("the spec needs at least one [[skill]]")
@@ -209,7 +245,7 @@ class DatasetSpec:
             exclude_failed=get(raw, "exclude_failed", bool, True),
             quality_thresholds=a_path("quality_thresholds"),
             condition_on_skill=get(raw, "condition_on_skill", bool, True),
-            noise=noise, path=path, text=text,
+            noise=noise, cycles=cycles, path=path, text=text,
         )
 
 
@@ -317,6 +353,113 @@ def noise_velocities(pos: np.ndarray, fps: float) -> np.ndarray:
     return np.gradient(pos, 1.0 / fps, axis=0)
 
 
+# --------------------------------------------------------------------------- cycles (MT baseline)
+
+CYCLE_CRITERION = (
+    "score(a, b) = 1/G sum_g ||z_g(b) - z_g(a)||^2 / (2 n_g s_g^2) over the G = 4 groups joint positions, joint "
+    "velocities, root height, gravity direction in the root frame (yaw-free orientation); n_g columns, s_g^2 the "
+    "group's mean per-column variance over the clip: 0 for a seamless loop, about 1 for two unrelated frames. "
+    "Segment [a, b) with min_s <= (b - a) / fps <= max_s and b a frame of the clip; among the segments scoring "
+    "within `tolerance` of the best, the longest (then the best scoring)"
+)
+
+
+@dataclass(frozen=True)
+class CycleCut:
+    """The segment ``[start, stop)`` of a clip kept by :func:`cut_cycle` and the loop it makes."""
+
+    start: int
+    stop: int  # exclusive: frame ``stop`` of the original clip is the state the loop returns to
+    frames: int  # of the original clip
+    score: float  # :data:`CYCLE_CRITERION` of (start, stop)
+    loop_displacement: tuple[float, float]  # root xy from frame start to frame stop, in frame start's heading frame (m)
+    loop_yaw: float  # heading change from frame start to frame stop (rad)
+
+    def to_dict(self, clip: str, fps: float) -> dict[str, Any]:
+        return {"clip": clip, "start": self.start, "stop": self.stop, "frames": self.frames,
+                "period_s": (self.stop - self.start) / fps, "score": self.score,
+                "loop_displacement": list(self.loop_displacement), "loop_yaw": self.loop_yaw}
+
+
+def find_cycle(signal: np.ndarray | list[np.ndarray], min_frames: int, max_frames: int = 0,
+               tolerance: float = 0.02) -> tuple[int, int, float]:
+    """The most periodic segment ``[a, b)`` of a time series: ``(a, b, score)``.
+
+    ``signal``: one ``(T, n)`` array or a list of groups ``(T, n_g)``; each group is scaled by its mean
+    per-column variance so that every group weighs the same (:data:`CYCLE_CRITERION`). ``b - a`` is in
+    ``[min_frames, max_frames]`` (``max_frames`` 0: ``T - 1``) and ``b <= T - 1`` (frame ``b`` must exist).
+    Among the pairs scoring within ``tolerance`` of the best, the longest is taken. Raises ``ValueError``
+    when the series is too short for ``min_frames``.
+    """
+    groups = [np.asarray(g, dtype=float) for g in (signal if isinstance(signal, (list, tuple)) else [signal])]
+    groups = [g[:, None] if g.ndim == 1 else g for g in groups]
+    T = groups[0].shape[0]
+    if min_frames < 1:
+        raise ValueError("min_frames must be >= 1")
+    if T < min_frames + 1:
+        raise ValueError(f"{T} frames are too few for a cycle of at least {min_frames} frames (needs {min_frames + 1})")
+    cols = []
+    for g in groups:
+        if g.shape[0] != T:
+            raise ValueError("signal groups must have the same number of frames")
+        if g.shape[1] == 0:
+            continue
+        var = float(g.var(axis=0).mean())
+        cols.append((g - g.mean(axis=0)) / math.sqrt(max(var, 1e-12) * 2.0 * g.shape[1]))
+    z = np.concatenate(cols, axis=1) / math.sqrt(len(cols))
+    sq = (z * z).sum(axis=1)
+    score = np.maximum(sq[:, None] + sq[None, :] - 2.0 * (z @ z.T), 0.0)  # [a, b]
+    length = np.arange(T)[None, :] - np.arange(T)[:, None]
+    hi = T - 1 if max_frames <= 0 else min(int(max_frames), T - 1)
+    ok = (length >= min_frames) & (length <= hi)
+    best = float(score[ok].min())
+    near = ok & (score <= best + tolerance)
+    longest = int(length[near].max())
+    cand = near & (length == longest)
+    flat = int(np.argmin(np.where(cand, score, np.inf)))
+    a, b = divmod(flat, T)
+    return int(a), int(b), float(score[a, b])
+
+
+def cycle_signal(clip: Any) -> list[np.ndarray]:
+    """The state groups the cycle criterion compares: joint positions, joint velocities, root height, gravity
+    direction in the root frame."""
+    from motionkit import rotations as R
+
+    quat = R.normalize(np.asarray(clip.root_quat, dtype=float))
+    grav = R.quat_rotate(R.quat_conj(quat), np.broadcast_to([0.0, 0.0, -1.0], (len(quat), 3)))
+    return [np.asarray(clip.joint_pos, dtype=float), np.asarray(clip.joint_vel, dtype=float),
+            np.asarray(clip.root_pos, dtype=float)[:, 2:3], grav]
+
+
+def cut_cycle(clip: Any, cycles: CycleSpec) -> CycleCut:
+    """Find the clip's most periodic segment (:func:`find_cycle` on :func:`cycle_signal`); ``ValueError`` if the
+    clip is shorter than ``min_s`` plus one frame."""
+    from motionkit import rotations as R
+
+    fps = float(clip.fps)
+    mn = max(1, int(round(cycles.min_s * fps)))
+    mx = int(round(cycles.max_s * fps)) if cycles.max_s > 0 else 0
+    a, b, score = find_cycle(cycle_signal(clip), mn, mx, cycles.tolerance)
+    yaw = R.yaw_of_quat(R.normalize(np.asarray(clip.root_quat, dtype=float)[[a, b]]))
+    d = np.asarray(clip.root_pos, dtype=float)[b, :2] - np.asarray(clip.root_pos, dtype=float)[a, :2]
+    c, s = math.cos(yaw[0]), math.sin(yaw[0])
+    local = (c * d[0] + s * d[1], -s * d[0] + c * d[1])
+    dyaw = float((yaw[1] - yaw[0] + math.pi) % (2 * math.pi) - math.pi)
+    return CycleCut(start=a, stop=b, frames=int(clip.num_frames), score=score,
+                    loop_displacement=(float(local[0]), float(local[1])), loop_yaw=dyaw)
+
+
+def slice_clip(clip: Any, start: int, stop: int) -> Any:
+    """Frames ``[start, stop)`` of a :class:`~motionkit.clip.RobotClip` (every time-first array sliced)."""
+    import dataclasses
+
+    T = clip.num_frames
+    arrays = {f.name: getattr(clip, f.name)[start:stop] for f in dataclasses.fields(clip)
+              if isinstance(getattr(clip, f.name), np.ndarray) and getattr(clip, f.name).shape[:1] == (T,)}
+    return dataclasses.replace(clip, **arrays)
+
+
 # --------------------------------------------------------------------------- packing
 
 
@@ -403,6 +546,7 @@ def build_dataset(
     used: list[tuple[int, str, Path, Any]] = []  # (skill id, clip name, file, clip)
     excluded: list[dict[str, Any]] = []
     failed_included: list[dict[str, Any]] = []
+    cuts: list[dict[str, Any]] = []  # [cycles]: the segment kept of every packed clip
     for sid, r in enumerate(resolved):
         for name in r.clips:
             f = cdir / f"{name}.h5"
@@ -420,6 +564,11 @@ def build_dataset(
                 excluded.append({"clip": name, "skill": r.name, "file": str(f),
                                  "reasons": [f"{clip.num_frames} frames < history {spec.history}"]})
                 continue
+            if spec.cycles is not None and clip.num_frames < max(1, round(spec.cycles.min_s * spec.fps)) + 1:
+                excluded.append({"clip": name, "skill": r.name, "file": str(f), "reasons": [
+                    f"{clip.num_frames} frames are too few for a cycle of at least {spec.cycles.min_s:g} s "
+                    f"([cycles] min_s)"]})
+                continue
             say(f"checking {name}")
             rep = evaluate_clip(clip, robot, thr, path=f)
             if not rep.passed:
@@ -428,6 +577,15 @@ def build_dataset(
                     excluded.append(entry)
                     continue
                 failed_included.append(entry)
+            if spec.cycles is not None:
+                cut = cut_cycle(clip, spec.cycles)
+                if cut.stop - cut.start < spec.history:
+                    excluded.append({"clip": name, "skill": r.name, "file": str(f), "reasons": [
+                        f"its cycle of {cut.stop - cut.start} frames < history {spec.history}"]})
+                    continue
+                cuts.append(cut.to_dict(name, spec.fps))
+                say(f"{name}: cycle [{cut.start}, {cut.stop}) of {cut.frames} frames, score {cut.score:.3f}")
+                clip = slice_clip(clip, cut.start, cut.stop)
             used.append((sid, name, f, clip))
     empty = [r.name for sid, r in enumerate(resolved) if not any(u[0] == sid for u in used)]
     if empty:
@@ -444,6 +602,7 @@ def build_dataset(
     H = spec.history
     rng = np.random.default_rng(spec.noise.seed) if spec.noise is not None else None
     feats, qpos, qvel, fclip, findex, windows, wframe, wclip, wskill = [], [], [], [], [], [], [], [], []
+    contact: list[np.ndarray] = []
     offset = 0
     for c, (sid, name, f, clip) in enumerate(used):
         T = clip.num_frames
@@ -462,6 +621,7 @@ def build_dataset(
         feats.append(x)
         qpos.append(np.asarray(clip.qpos, dtype=float))
         qvel.append(np.asarray(clip.qvel, dtype=float))
+        contact.append(np.asarray(clip.foot_contact, dtype=bool))
         fclip.append(np.full(T, c))
         findex.append(np.arange(T))
         offset += T
@@ -499,6 +659,10 @@ def build_dataset(
         skill_window_count=count,
         feature_mean=features.mean(axis=0), feature_std=features.std(axis=0), noise_columns=noise_mask,
         model_joints=model_joints, noise=noise_meta, excluded=excluded,
+        foot_contact=np.concatenate(contact),
+        cycles={} if spec.cycles is None else {
+            "criterion": CYCLE_CRITERION, "min_s": spec.cycles.min_s, "max_s": spec.cycles.max_s,
+            "tolerance": spec.cycles.tolerance, "clips": cuts},
         spec_text=spec.text, spec_path=str(spec.path) if spec.path else "",
         quality={"exclude_failed": exclude, "thresholds": thr.to_dict(), "failed_included": failed_included},
         motionkit_version=__version__,

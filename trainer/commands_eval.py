@@ -3,8 +3,9 @@
     trainer eval RUN_OR_CHECKPOINT [RUN_OR_CHECKPOINT ...] [--episodes N] [--dr] [--skills NAME ...]
                  [--dataset DATASET.h5] [--out DIR] [--seed S] [--steps N] [--pose-mode wrap|clamp]
                  [--pose-exclude-noise] [--force]
-    trainer eval RUN_OR_CHECKPOINT --schedule FILE.toml [--dr] [--seed S] [--out DIR] [--rrd FILE] [--force]
-    trainer export RUN_OR_CHECKPOINT --format onnx|torchscript [--out FILE] [--force]
+    trainer eval RUN_OR_CHECKPOINT --schedule FILE.toml [--dataset DATASET.h5] [--dr] [--seed S] [--out DIR]
+                 [--rrd FILE] [--force]
+    trainer export RUN_OR_CHECKPOINT --format onnx|torchscript [--dataset DATASET.h5] [--out FILE] [--force]
 
 Errors are :class:`motionkit.errors.MotionkitError` (one line, exit status 2 from ``trainer.cli.main``).
 """
@@ -29,7 +30,8 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     e.add_argument("--skills", nargs="+", default=None, metavar="NAME",
                    help="skills to evaluate (default: every skill the policy was trained on)")
     e.add_argument("--dataset", default=None,
-                   help="packed dataset with the reference motions (default: the one stored in the checkpoint)")
+                   help="packed dataset with the reference motions (default: the one stored in the checkpoint); "
+                        "with --schedule only needed by MT (motion tracking) policies")
     e.add_argument("--out", default=None,
                    help="output directory (default RUN/eval; required for several checkpoints)")
     e.add_argument("--seed", type=int, default=0, help="evaluation seed: target velocities, headings, DR draws")
@@ -81,7 +83,7 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
         raise MotionkitError("--schedule runs one checkpoint")
     out = Path(args.out) if args.out else default_out_dir(args.checkpoints[0])
     res, paths = schedule_outputs(args.checkpoints[0], args.schedule, out, dr=args.dr, seed=args.seed,
-                                  force=args.force, rrd=args.rrd)
+                                  force=args.force, rrd=args.rrd, dataset=args.dataset)
     s = res["series"]
     fell = f"fell at {res['fell_at_s']:.2f} s" if res["fell_at_s"] is not None else "no fall"
     print(f"schedule: {len(res['segments'])} segments, {res['duration_s']:g} s, {len(s['t'])} steps recorded, {fell}")
@@ -97,6 +99,9 @@ def add_export_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParse
     x.add_argument("--out", default=None,
                    help="model file (default RUN/export/policy.onnx or policy.torchscript.pt); the sidecar is "
                         "FILE.json")
+    x.add_argument("--dataset", default=None,
+                   help="MT (motion tracking) policies: the packed dataset whose reference clips go into the "
+                        "sidecar (default: the one stored in the checkpoint)")
     x.add_argument("--force", action="store_true", help="overwrite existing files")
     x.set_defaults(func=cmd_export)
     return x
@@ -105,6 +110,6 @@ def add_export_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParse
 def cmd_export(args: argparse.Namespace) -> int:
     from trainer.export import export_policy
 
-    model, side = export_policy(args.checkpoint, args.format, args.out, force=args.force)
+    model, side = export_policy(args.checkpoint, args.format, args.out, force=args.force, dataset=args.dataset)
     print(f"wrote {model} and {side}")
     return 0

@@ -97,9 +97,10 @@ class RunConfig:
     w_energy: float = 0.0  # energy penalty -w_energy sum|tau qdot| / (m g) (trainer/rewards.py); 0 = off
     alive_bonus: float = 0.0  # added to every step's reward
     # MT (reward = "mt"): r = sum_k w_k exp(-rho_k err_k^2), terms in trainer.env.TRACKING_TERMS order:
-    # q_lower, q_upper, qdot, velocity (vs target), orientation, angular velocity, torque
-    mt_weights: tuple[float, ...] = (0.3, 0.1, 0.1, 0.2, 0.15, 0.1, 0.05)
-    mt_scales: tuple[float, ...] = (5.0, 5.0, 0.01, 4.0, 5.0, 0.1, 1e-4)
+    # q_lower (rad^2), q_upper, qdot ((rad/s)^2), position (root xy, m^2), velocity (vs target, (m/s)^2),
+    # orientation (rad^2), angular velocity ((rad/s)^2), torque ((N m)^2), contact_force (weight shares^2)
+    mt_weights: tuple[float, ...] = (0.25, 0.1, 0.1, 0.1, 0.15, 0.1, 0.05, 0.05, 0.1)
+    mt_scales: tuple[float, ...] = (5.0, 5.0, 0.01, 2.0, 4.0, 5.0, 0.1, 1e-4, 2.0)
     disc_batch_size: int = 4096  # reference and policy windows per discriminator update
     disc_updates: int = 0  # discriminator updates per iteration; 0 = ppo.num_learning_epochs * ppo.num_mini_batches
     disc_warmup_iterations: int = 0  # iterations with style reward 0 while D trains
@@ -314,8 +315,9 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError(f"train.reward must be amp, ec or mt, not '{t.reward}'")
     if t.reward == "mt" and not e.reference_tracking:
         raise ConfigError("train.reward = 'mt' needs env.reference_tracking = true")
-    if len(t.mt_weights) != 7 or len(t.mt_scales) != 7:
-        raise ConfigError("train.mt_weights and train.mt_scales need 7 values (trainer.env.TRACKING_TERMS)")
+    if len(t.mt_weights) != 9 or len(t.mt_scales) != 9:
+        raise ConfigError("train.mt_weights and train.mt_scales need 9 values (trainer.env.TRACKING_TERMS: q_lower, "
+                          "q_upper, qdot, position, velocity, orientation, angular_velocity, torque, contact_force)")
     if t.w_energy < 0:
         raise ConfigError("train.w_energy must be >= 0 (it is the weight of a penalty)")
     if t.mode not in ("multi", "nscd", "ss"):

@@ -94,11 +94,13 @@ from motionkit.robot import RobotSpec
 from trainer.config import DomainRandConfig, EnvConfig
 from trainer.draws import TorchDraws
 from trainer.physics import PhysicsError, make_physics
-from trainer.rewards import mechanical_power
+from trainer.rewards import contact_force_error, mechanical_power, support_share
 
 
 
-TRACKING_TERMS = ("q_lower", "q_upper", "qdot", "velocity", "orientation", "angular_velocity", "torque")
+# MT reward terms (Piseno et al. IV-A, in the paper's order; definitions in LocomotionEnv.tracking_errors)
+TRACKING_TERMS = ("q_lower", "q_upper", "qdot", "position", "velocity", "orientation", "angular_velocity", "torque",
+                  "contact_force")
 
 
 # --------------------------------------------------------------------------- model
@@ -108,7 +110,8 @@ def build_model(robot: RobotSpec) -> tuple[mujoco.MjModel, dict[str, Any]]:
     """The robot's scene with PD servos from robot.toml and ground contact sensors.
 
     Returns ``(model, info)``; ``info`` has the sensor addresses
-    (``contact_all``, ``contact_allowed``, ``contact_feet``) and ``converted``
+    (``contact_all``, ``contact_allowed``, ``contact_feet``: contact counts; ``contact_force_feet``: net
+    contact force of each foot, 3 values, world frame, the sign of the force on the world) and ``converted``
     (names of actuators that were motors).
     """
     spec = mujoco.MjSpec.from_file(str(robot.scene_file))
@@ -117,7 +120,7 @@ def build_model(robot: RobotSpec) -> tuple[mujoco.MjModel, dict[str, Any]]:
     allowed = list(robot.termination.get("ground_contact_allowed", []))
     feet = [robot.feet["left"].body, robot.feet["right"].body]
 
-    def contact_sensor(name: str, obj: str, subtree: bool) -> None:
+    def contact_sensor(name: str, obj: str, subtree: bool, intprm: tuple[int, int, int] = (1, 0, 1)) -> None:
         s = spec.add_sensor()
         s.name = name
         s.type = mujoco.mjtSensor.mjSENS_CONTACT
@@ -125,13 +128,15 @@ def build_model(robot: RobotSpec) -> tuple[mujoco.MjModel, dict[str, Any]]:
         s.objname = obj
         s.reftype = mujoco.mjtObj.mjOBJ_BODY
         s.refname = world
-        s.intprm = [1, 0, 1]  # data = found, reduce = none, num = 1
+        s.intprm = list(intprm)  # default: data = found, reduce = none, num = 1
 
     contact_sensor("mk_contact_all", robot.root_body, True)
     for b in allowed:
         contact_sensor(f"mk_contact_allowed_{b}", b, False)
     for side, b in zip(("left", "right"), feet):
         contact_sensor(f"mk_contact_foot_{side}", b, False)
+    for side, b in zip(("left", "right"), feet):  # net contact force on each foot, world frame (MT contact term)
+        contact_sensor(f"mk_contact_force_{side}", b, False, (2, 3, 1))  # data = force, reduce = netforce, num = 1
     model = spec.compile()
 
     converted = []
@@ -177,6 +182,7 @@ def build_model(robot: RobotSpec) -> tuple[mujoco.MjModel, dict[str, Any]]:
         "contact_all": adr("mk_contact_all"),
         "contact_allowed": np.array([adr(f"mk_contact_allowed_{b}") for b in allowed], dtype=np.int64),
         "contact_feet": np.array([adr(f"mk_contact_foot_{s}") for s in ("left", "right")], dtype=np.int64),
+        "contact_force_feet": np.array([adr(f"mk_contact_force_{s}") for s in ("left", "right")], dtype=np.int64),
         "converted": converted,
     }
     return model, info
@@ -408,6 +414,7 @@ class LocomotionEnv:
         self._rows = xp.arange(N, device=dev)
         self.total_steps = 0
         self.ref_frame = np.zeros(N, dtype=np.int64)  # MT: dataset frame the env tracks now
+        self._ref_anchor = np.zeros((N, 3))  # MT: (x, y, yaw) placing the tracked clip loop's frame in the world
         if self.cfg.reference_tracking:
             self._init_tracking()
         # robot weight m g (N, nominal masses): normalises the energy term of the EC baseline
@@ -500,7 +507,7 @@ class LocomotionEnv:
             task = task * feet_contact
         tracking = None
         if cfg.reference_tracking:
-            self.ref_frame = self._ref_next(self.ref_frame)
+            self._advance_tracking()
             tracking = self.tracking_errors(quat, v_local_xy)
         terminated = self._terminated(quat)
         timeouts = (self.episode_step >= self.max_episode_steps) & ~terminated
@@ -651,20 +658,57 @@ class LocomotionEnv:
 
     # ------------------------------------------------------------------ MT: phase-indexed reference
     def _init_tracking(self) -> None:
+        """Reference tables of the MT baseline (per dataset frame) and the loop map of every clip.
+
+        Per frame: actuated joints, their velocities, yaw-free root orientation, root angular velocity, root xy
+        and yaw (the clip's own world frame), and the support share of each foot (:func:`support_share` of the
+        clip's foot contacts). Per clip: the SE(2) map ``x -> R(dyaw) x + c`` taking the clip's first frame to
+        the state after its last one, so that a looped clip's root trajectory continues where the last loop
+        ended: from the dataset's ``cycles`` record (a ``[cycles]`` pack: the exact pose of frame ``stop``) or,
+        for an uncut clip, the last frame moved on by one step of its root velocity and yaw rate.
+        """
         if self.reference is None:
             raise ConfigError("env.reference_tracking needs the dataset (a reference loader)")
         ds = self.reference.dataset
+        if getattr(ds, "foot_contact", None) is None:
+            raise ConfigError("the MT contact-force term needs the dataset's foot_contact (packed before it existed: "
+                              "pack the spec again)", ds.path)
         qpos, qvel = self._dataset_qpos(np.asarray(ds.qpos, dtype=float), np.asarray(ds.qvel, dtype=float))
         self._ref_q, self._ref_qd = qpos[:, self.act_qpos], qvel[:, self.act_dof]
         a, v = self.root_qpos, self.root_dof
         quat = R.normalize(qpos[:, a + 3:a + 7])
         self._ref_quat_h = self._orientation_heading(quat)
         self._ref_ang = qvel[:, v + 3:v + 6]
+        self._ref_xy = qpos[:, a:a + 2].copy()
+        self._ref_yaw = R.yaw_of_quat(quat)
+        self._ref_support = support_share(np.asarray(ds.foot_contact, dtype=bool))
         starts, frames = np.asarray(ds.clip_offsets, dtype=np.int64), np.asarray(ds.clip_frames, dtype=np.int64)
         self._clip_start = np.repeat(starts, frames)  # per dataset frame: its clip's first frame and length
         self._clip_len = np.repeat(frames, frames)
+        self._frame_clip = np.repeat(np.arange(len(starts)), frames)
         self._clips_of_skill = [np.flatnonzero(np.asarray(ds.clip_skill) == k) for k in range(self.num_skills)]
         self._clip_offsets, self._clip_frames = starts, frames
+        cuts = {c["clip"]: c for c in (ds.cycles or {}).get("clips", [])}
+        dt = 1.0 / float(ds.fps)
+
+        def wrap(angle: float) -> float:
+            return (angle + np.pi) % (2 * np.pi) - np.pi
+
+        loop = np.zeros((len(starts), 3))  # (c_x, c_y, dyaw) of x -> R(dyaw) x + c
+        for c, (st, n) in enumerate(zip(starts, frames)):
+            p0, y0, last = self._ref_xy[st], self._ref_yaw[st], st + n - 1
+            cut = cuts.get(str(ds.clip_names[c]))
+            if cut is not None:
+                dx, dy = cut["loop_displacement"]
+                pb = p0 + np.array([np.cos(y0) * dx - np.sin(y0) * dy, np.sin(y0) * dx + np.cos(y0) * dy])
+                dyaw = float(cut["loop_yaw"])
+            else:
+                pb = self._ref_xy[last] + dt * qvel[last, v:v + 2]
+                rate = wrap(self._ref_yaw[last] - self._ref_yaw[last - 1]) if n > 1 else 0.0
+                dyaw = float(wrap(self._ref_yaw[last] + rate - y0))
+            cs, sn = np.cos(dyaw), np.sin(dyaw)
+            loop[c] = (pb[0] - (cs * p0[0] - sn * p0[1]), pb[1] - (sn * p0[0] + cs * p0[1]), dyaw)
+        self._clip_loop = loop
         legs = set(self.robot.groups.get("legs", self.joints))
         self._lower = np.array([j in legs for j in self.joints])
 
@@ -673,27 +717,81 @@ class LocomotionEnv:
         st = self._clip_start[frame]
         return st + (frame - st + 1) % self._clip_len[frame]
 
+    def _anchor_tracking(self, ids: np.ndarray, qpos: np.ndarray) -> None:
+        """Align the tracked clip of envs ``ids`` to their state ``qpos`` (rows of ``ids``): the SE(2) map that
+        takes the reference frame's root xy and yaw onto the env's root xy and yaw."""
+        f = self.ref_frame[ids]
+        a = self.root_qpos
+        th = R.yaw_of_quat(R.normalize(qpos[:, a + 3:a + 7])) - self._ref_yaw[f]
+        c, s = np.cos(th), np.sin(th)
+        p = self._ref_xy[f]
+        self._ref_anchor[ids, 0] = qpos[:, a] - (c * p[:, 0] - s * p[:, 1])
+        self._ref_anchor[ids, 1] = qpos[:, a + 1] - (s * p[:, 0] + c * p[:, 1])
+        self._ref_anchor[ids, 2] = th
+
+    def _advance_tracking(self) -> None:
+        """One reference frame on; an env whose clip loops composes its anchor with the clip's loop map."""
+        f = self.ref_frame
+        nxt = self._ref_next(f)
+        w = np.flatnonzero(nxt <= f)
+        if len(w):
+            lp = self._clip_loop[self._frame_clip[f[w]]]
+            th = self._ref_anchor[w, 2]
+            c, s = np.cos(th), np.sin(th)
+            self._ref_anchor[w, 0] += c * lp[:, 0] - s * lp[:, 1]
+            self._ref_anchor[w, 1] += s * lp[:, 0] + c * lp[:, 1]
+            self._ref_anchor[w, 2] = th + lp[:, 2]
+        self.ref_frame = nxt
+
+    def restart_tracking(self, ids: Sequence[int]) -> None:
+        """MT: track a random clip of each env's current skill from its first frame, aligned to the env's current
+        root pose (after ``skill`` was changed from outside, e.g. by ``trainer eval`` or a schedule)."""
+        ids = np.asarray(ids, dtype=np.int64)
+        for k in ids:
+            self.ref_frame[k] = self._clip_offsets[self.rng.choice(self._clips_of_skill[self.skill[k]])]
+        self._anchor_tracking(ids, self._qpos[ids])
+
+    def reference_position(self) -> np.ndarray:
+        """MT: ``(N, 2)`` world xy of the reference root at ``ref_frame`` (the anchored, looped clip trajectory)."""
+        p = self._ref_xy[self.ref_frame]
+        t = self._ref_anchor
+        c, s = np.cos(t[:, 2]), np.sin(t[:, 2])
+        return np.stack([t[:, 0] + c * p[:, 0] - s * p[:, 1], t[:, 1] + s * p[:, 0] + c * p[:, 1]], axis=1)
+
+    def foot_forces(self) -> np.ndarray:
+        """``(N, 2)`` vertical ground contact force on the left and right foot over the robot's weight ``m g``
+        (nominal masses), from the last physics substep's contacts."""
+        return np.abs(self._sensordata[:, self._sensor["contact_force_feet"] + 2]) / self.robot_weight
+
     @staticmethod
     def _orientation_heading(quat: np.ndarray) -> np.ndarray:
         q = R.quat_mul(R.yaw_quat(-R.yaw_of_quat(quat)), quat)
         return np.where(q[:, :1] < 0, -q, q)
 
     def tracking_errors(self, quat: np.ndarray, v_local_xy: np.ndarray) -> dict[str, np.ndarray]:
-        """Squared errors ``(N,)`` of the MT terms (:data:`TRACKING_TERMS`) at the current state vs ``ref_frame``."""
+        """Squared errors ``(N,)`` of the MT terms (:data:`TRACKING_TERMS`) at the current state vs ``ref_frame``.
+
+        ``position``: root xy against :meth:`reference_position` (m^2); ``contact_force``:
+        :func:`trainer.rewards.contact_force_error` of :meth:`foot_forces` against the reference frame's
+        support shares (0 with the robot's whole weight on the reference's stance feet, shared equally).
+        """
         f = self.ref_frame
         q, qd = self._qpos[:, self.act_qpos], self._qvel[:, self.act_dof]
         dq = q - self._ref_q[f]
         qh = self._orientation_heading(quat)
         dot = np.abs((qh * self._ref_quat_h[f]).sum(axis=1)).clip(max=1.0)
         ang = self._qvel[:, self.root_dof + 3:self.root_dof + 6]
+        xy = self._qpos[:, self.root_qpos:self.root_qpos + 2]
         return {
             "q_lower": (dq[:, self._lower] ** 2).sum(1),
             "q_upper": (dq[:, ~self._lower] ** 2).sum(1),
             "qdot": ((qd - self._ref_qd[f]) ** 2).sum(1),
+            "position": ((xy - self.reference_position()) ** 2).sum(1),
             "velocity": ((self.target_vel - v_local_xy) ** 2).sum(1),
             "orientation": (2.0 * np.arccos(dot)) ** 2,  # roll/pitch angle between root and reference (yaw-free)
             "angular_velocity": ((ang - self._ref_ang[f]) ** 2).sum(1),
             "torque": (self._force ** 2).sum(1),
+            "contact_force": contact_force_error(self.foot_forces(), self._ref_support[f]),
         }
 
     def _policy_obs(self) -> Any:
@@ -798,6 +896,8 @@ class LocomotionEnv:
             yaw = rng.uniform(-np.pi, np.pi, n)
             qpos[:, a + 3:a + 7] = X.normalize(X.quat_mul(X.yaw_quat(yaw), qpos[:, a + 3:a + 7]))
             qvel[:, v:v + 3] = _rotate_z(qvel[:, v:v + 3], xp.cos(yaw), xp.sin(yaw))  # world-frame linear velocity
+        if cfg.reference_tracking:
+            self._anchor_tracking(ids, qpos)
 
         self.physics.reset(ids)
         self._qpos[ids] = qpos
@@ -893,7 +993,7 @@ class LocomotionEnv:
             "arrays": {k: copy(getattr(self, k)) for k in (
                 "skill", "target_vel", "episode_step", "episode_return", "target", "prev_action", "delay",
                 "_target_hist", "push_countdown", "pol_hist", "val_hist", "amp_hist", "_warn_count",
-                "reference_frame", "termination_counts", "ref_frame")},
+                "reference_frame", "termination_counts", "ref_frame", "_ref_anchor")},
             "model_fields": None if self.dr is None else {
                 k: copy(getattr(self, k)) for k in ("_mass", "_inertia", "_friction", "_frictionloss", "_armature")},
             "rng": self.rng.bit_generator.state,

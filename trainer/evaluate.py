@@ -215,6 +215,8 @@ def run_episodes(policy: LoadedPolicy, ds: AmpDataset, skills: Sequence[int], ep
     env.reset()
     skill_of = np.repeat(skills, episodes)
     env.skill[:] = skill_of  # the reset drew skills at random: assign them in order
+    if env.cfg.reference_tracking:  # MT: track a clip of the assigned skill, from its start
+        env.restart_tracking(np.arange(N))
     obs, _ = env.observations()
     target = env.target_vel.copy()
     rec = {k: np.zeros((T, N, w), dtype=np.float32) for k, w in (("q", A), ("qvel", A), ("torque", A),

@@ -19,7 +19,13 @@ ONNX metadata entry ``trainer.policy`` and the TorchScript extra file
 * ``action``: actuator-order joint names, nominal pose, scale, clip, the
   low-pass filter constant, PD target limits and the formulas;
 * ``pd``: per-joint ``kp``, ``kd`` and torque limits of the servos as simulated;
-* ``control``: rate (30 Hz), physics timestep and substeps.
+* ``control``: rate (30 Hz), physics timestep and substeps;
+* ``reference`` (MT, motion-tracking policies only): the policy observation ends
+  with the next reference frame's joint positions minus nominal (block
+  ``reference_joint_pos``), so the sidecar carries the reference clips (actuated
+  joint positions per frame, actuator order, of the packed dataset: the cut
+  cycles of a ``[cycles]`` pack) and the rule to play them: from a clip's first
+  frame at the episode's start, one frame per control step, looping.
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ from torch import nn
 from motionkit.errors import MotionkitError
 from motionkit.fileio import atomic_output
 from trainer.env import LocomotionEnv
-from trainer.evaluate import LoadedPolicy, default_out_dir, load_policy, make_env
+from trainer.evaluate import LoadedPolicy, default_out_dir, load_eval_dataset, load_policy, make_env, reference_clips
 from trainer.normalizer import RunningMeanStd
 
 EXPORT_FORMAT = "trainer.policy_export"
@@ -164,6 +170,10 @@ def policy_sidecar(policy: LoadedPolicy, env: LocomotionEnv) -> dict[str, Any]:
     if lay.num_skills_obs:
         blocks.append(_slice("skill_one_hot", H * pf + 2, lay.num_skills_obs, columns=list(policy.skill_names),
                              description="1 at the commanded skill, 0 elsewhere"))
+    if policy.cfg.env.reference_tracking:
+        blocks.append(_slice("reference_joint_pos", H * pf + 2 + lay.num_skills_obs, A, columns=list(env.joints),
+                             description="MT: joint positions of the tracked reference clip's next frame minus "
+                                         "action.nominal (rad), actuator order; see `reference`"))
     lim = m.actuator_ctrllimited.astype(bool)
     force_lim = m.actuator_forcelimited.astype(bool)
     dt = env.control_dt
@@ -221,12 +231,37 @@ def policy_sidecar(policy: LoadedPolicy, env: LocomotionEnv) -> dict[str, Any]:
         },
         "normalization": {"baked_in": True, "clip": policy.cfg.policy.obs_clip if policy.cfg.policy.normalize_obs
                           else None},
+        **({"reference": reference_sidecar(policy, env)} if policy.cfg.env.reference_tracking else {}),
     }
 
 
-def export_env(policy: LoadedPolicy) -> LocomotionEnv:
-    """A one-simulation environment of the checkpoint's configuration (for layout, gains, nominal pose)."""
-    return make_env(policy, None, 1, dr=False, seed=0, skills=policy.trained_skills)
+def reference_sidecar(policy: LoadedPolicy, env: LocomotionEnv) -> dict[str, Any]:
+    """MT: the reference clips a runner plays into the ``reference_joint_pos`` block, and how."""
+    ds = env.reference.dataset
+    per_skill = reference_clips(ds, env.joints)  # (R, A) joint positions of each skill's clips, dataset order
+    clips = []
+    for sid, qs in enumerate(per_skill):
+        names = [str(n) for n, k in zip(ds.clip_names, ds.clip_skill) if int(k) == sid]
+        clips += [{"name": n, "skill": policy.skill_names[sid], "frames": len(q), "joint_pos": np.round(q, 6).tolist()}
+                  for n, q in zip(names, qs)]
+    return {
+        "dataset": str(ds.path) if ds.path else ds.name,
+        "fps": float(ds.fps),
+        "cycles": bool(ds.cycles),
+        "joint_names": list(env.joints),
+        "rule": ["at the episode's start pick a clip of the commanded skill; k = 0 (its first frame)",
+                 "every observation's reference_joint_pos = clip.joint_pos[(k + 1) mod clip.frames] - action.nominal",
+                 "after every control step k = k + 1 (the clip loops at its end)",
+                 "when the commanded skill changes: a clip of the new skill, k = 0"],
+        "clips": clips,
+    }
+
+
+def export_env(policy: LoadedPolicy, dataset: str | Path | None = None) -> LocomotionEnv:
+    """A one-simulation environment of the checkpoint's configuration (for layout, gains, nominal pose); an MT
+    policy's with its reference clips (``dataset`` or the checkpoint's)."""
+    ds = load_eval_dataset(policy, dataset) if policy.cfg.env.reference_tracking else None
+    return make_env(policy, ds, 1, dr=False, seed=0, skills=policy.trained_skills)
 
 
 def default_export_path(checkpoint_path: str | Path, fmt: str) -> Path:
@@ -241,8 +276,9 @@ def sidecar_path(model_path: str | Path) -> Path:
 
 
 def export_policy(checkpoint_path: str | Path, fmt: str = "onnx", out: str | Path | None = None,
-                  force: bool = False) -> tuple[Path, Path]:
-    """Write the model (``fmt`` onnx | torchscript) and its JSON sidecar; returns both paths."""
+                  force: bool = False, dataset: str | Path | None = None) -> tuple[Path, Path]:
+    """Write the model (``fmt`` onnx | torchscript) and its JSON sidecar; returns both paths. ``dataset``: an MT
+    policy's reference clips (default: the checkpoint's dataset)."""
     if fmt not in FORMATS:
         raise MotionkitError(f"--format must be one of {', '.join(FORMATS)}, not '{fmt}'")
     policy = load_policy(checkpoint_path)
@@ -251,7 +287,7 @@ def export_policy(checkpoint_path: str | Path, fmt: str = "onnx", out: str | Pat
     for p in (model_path, side_path):
         if p.exists() and not force:
             raise MotionkitError("output exists; use --force to overwrite", p)
-    env = export_env(policy)
+    env = export_env(policy, dataset)
     module = deployed_module(policy)
     side = policy_sidecar(policy, env)
     side["network"]["file"] = model_path.name

@@ -16,14 +16,23 @@
   ``r = w_task r_task + alive_bonus - w_energy P / (m g)`` (no style term).
 * tracking (MT baseline, SPEC 7; Piseno et al. IV-A after their ref. [29]):
   ``r = sum_k w_k exp(-rho_k e_k)`` with ``e_k`` the squared errors of
-  :func:`trainer.env.LocomotionEnv.tracking_errors` (lower/upper-body joint
-  positions, joint velocities, base velocity vs target, yaw-free root
-  orientation, root angular velocity vs the phase-indexed reference frame,
-  and the torque magnitude).
+  :func:`trainer.env.LocomotionEnv.tracking_errors`, the paper's terms in its
+  order: lower/upper-body joint positions, joint velocities, global (root xy)
+  position against the reference root trajectory anchored at the episode's
+  start, base velocity vs target, yaw-free root orientation, root angular
+  velocity (all vs the phase-indexed reference frame), torque magnitude, and
+  foot contact forces (:func:`contact_force_error`).
+* contact forces (MT): ``e_f = sum_feet (F_z / (m g) - s*)^2`` with ``F_z`` the
+  vertical ground contact force on the foot and ``s*`` the reference frame's
+  support share of that foot (:func:`support_share`: 1 for the only stance
+  foot, 1/2 each in double support, 0 in swing or flight). 0 when the robot's
+  weight rests on the reference's stance feet, shared equally; 2 when it rests
+  entirely on the wrong foot.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 
@@ -60,3 +69,17 @@ def energy_reward(torque, qvel, weight_n: float, w_energy: float):
 def tracking_reward(errors: dict, weights, scales, terms) -> torch.Tensor:
     """MT: sum_k w_k exp(-rho_k e_k) over ``terms`` (names of ``errors``, squared errors ``(...)``)."""
     return sum(w * torch.exp(-rho * errors[k]) for k, w, rho in zip(terms, weights, scales))
+
+
+def support_share(contact):
+    """Share of the robot's weight each foot carries in a reference frame: ``contact / max(#contacts, 1)``.
+
+    ``contact`` ``(..., F)`` bool (feet in contact) -> ``(..., F)`` float: 1 for a single stance foot, 1/F each
+    when all touch, 0 for a swing foot and in flight (numpy)."""
+    c = np.asarray(contact, dtype=float)
+    return c / np.maximum(c.sum(-1, keepdims=True), 1.0)
+
+
+def contact_force_error(force_over_weight, share):
+    """MT contact term error ``sum_feet (F_z / (m g) - share)^2`` over the last dimension (numpy or torch)."""
+    return ((force_over_weight - share) ** 2).sum(-1)

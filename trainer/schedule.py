@@ -17,7 +17,10 @@ The checkpoint's policy (mean action) runs one episode from the nominal pose;
 a segment starts at control step ``round(time / dt)``; before every control
 step the commanded skill and target velocity of that step's segment are
 written into the environment's command, so the observation
-the policy sees carries them. Recorded per step: time, skill, target, base xy
+the policy sees carries them. An MT (motion tracking) policy also observes its
+reference clip's next joints: it needs the dataset (``dataset``, default the
+checkpoint's), and at every skill change it starts tracking a clip of the new
+skill from the clip's first frame, anchored at the robot's current pose. Recorded per step: time, skill, target, base xy
 velocity (heading frame), left/right foot contact, sum of |torques|. A fall
 ends the recording (reported as ``fell_at_s``).
 
@@ -40,7 +43,7 @@ import torch
 from motionkit.errors import ConfigError, MotionkitError
 from motionkit.fileio import atomic_output
 from trainer.env import PhysicsError
-from trainer.evaluate import LoadedPolicy, _json_safe, load_policy, make_env
+from trainer.evaluate import LoadedPolicy, _json_safe, load_eval_dataset, load_policy, make_env
 
 OUTPUT_FILES = ("schedule.json", "schedule.png")
 
@@ -91,14 +94,18 @@ def load_schedule(path: str | Path, skill_names: Sequence[str]) -> tuple[list[Se
 
 @torch.no_grad()
 def run_schedule(policy: LoadedPolicy, segments: Sequence[Segment], duration_s: float | None = None, *,
-                 dr: bool = False, seed: int = 0, recorder_out: list | None = None) -> dict[str, Any]:
+                 dr: bool = False, seed: int = 0, recorder_out: list | None = None,
+                 dataset: str | Path | None = None) -> dict[str, Any]:
     """One episode following ``segments``; the recorded series (see the module docstring).
 
-    ``recorder_out``: a list that receives a :class:`trainer.record.RolloutRecorder` of the episode."""
+    ``recorder_out``: a list that receives a :class:`trainer.record.RolloutRecorder` of the episode.
+    ``dataset``: the packed dataset of an MT policy's reference clips (default: the checkpoint's)."""
     bad = [s.skill for s in segments if policy.skill_names.index(s.skill) not in policy.trained_skills]
     if bad:
         raise MotionkitError(f"the policy was not trained on skills {sorted(set(bad))}", policy.path)
-    env = make_env(policy, None, 1, dr=dr, seed=seed, skills=policy.trained_skills)
+    tracking = policy.cfg.env.reference_tracking
+    ds = load_eval_dataset(policy, dataset) if tracking else None
+    env = make_env(policy, ds, 1, dr=dr, seed=seed, skills=policy.trained_skills)
     dt = env.control_dt
     duration = duration_s if duration_s is not None else policy.cfg.env.episode_length_s
     T = int(round(duration / dt))
@@ -117,11 +124,15 @@ def run_schedule(policy: LoadedPolicy, segments: Sequence[Segment], duration_s: 
     lay = env.layout
     v0 = (lay.history - 1) * lay.value_frame + lay.policy_frame
     fell = None
+    tracked = -1  # MT: the skill whose clip env 0 tracks
     for k in range(T):
         seg = segments[int(np.searchsorted(starts, k, side="right")) - 1]
         sid = policy.skill_names.index(seg.skill)
         env.skill[0] = sid
         env.target_vel[0] = (seg.vx, seg.vy)
+        if tracking and sid != tracked:
+            env.restart_tracking([0])
+            tracked = sid
         obs, _ = env.observations()
         if recorder is not None:
             recorder.sample()  # the state the step starts from, with this step's command
@@ -194,7 +205,7 @@ def plot_schedule(res: dict[str, Any], path: str | Path, force: bool = False) ->
 
 def schedule_outputs(checkpoint_path: str | Path, schedule_path: str | Path, out_dir: str | Path, *,
                      dr: bool = False, seed: int = 0, force: bool = False,
-                     rrd: str | Path | None = None) -> tuple[dict[str, Any], list[Path]]:
+                     rrd: str | Path | None = None, dataset: str | Path | None = None) -> tuple[dict[str, Any], list[Path]]:
     """Run a schedule file with a checkpoint and write ``schedule.json`` and ``schedule.png`` in ``out_dir``
     (and, with ``rrd``, a rerun recording of the episode there: one frame per control step run, the state it starts from)."""
     out_dir = Path(out_dir)
@@ -208,7 +219,8 @@ def schedule_outputs(checkpoint_path: str | Path, schedule_path: str | Path, out
     torch.set_num_threads(max(1, policy.cfg.train.torch_threads))
     segments, duration = load_schedule(schedule_path, policy.skill_names)
     recorders: list = []
-    res = run_schedule(policy, segments, duration, dr=dr, seed=seed, recorder_out=recorders if rrd else None)
+    res = run_schedule(policy, segments, duration, dr=dr, seed=seed, recorder_out=recorders if rrd else None,
+                       dataset=dataset)
     with atomic_output(out_dir / "schedule.json", force=force) as tmp:
         tmp.write_text(json.dumps(_json_safe(res), allow_nan=False) + "\n")
     paths = [out_dir / "schedule.json", plot_schedule(res, out_dir / "schedule.png", force=force)]

@@ -3,7 +3,8 @@
 :func:`synthetic_dataset` writes a file in the packed-dataset schema
 (``motionkit.dataset.write_dataset``) whose "clips" are kinematic sinusoids
 around the robot's nominal pose, one clip per skill with its own frequency,
-amplitude and forward speed. Features go through the one implementation in
+amplitude and forward speed; a foot is "in contact" while its body origin is
+within 2 cm of the lower foot's. Features go through the one implementation in
 :mod:`motionkit.features` (MuJoCo kinematics of the robot model), exactly as
 the packer and the environment compute them.
 """
@@ -43,6 +44,8 @@ def synthetic_dataset(
     act_q = rb.qpos_indices(rb.actuated_joints)
     lo_hi = rb.joint_limits(rb.actuated_joints)
     rows, qposs, qvels, fclip, findex, wins, wframe, wclip, wskill = [], [], [], [], [], [], [], [], []
+    contacts = []
+    feet_b = [m.body(rb.feet[side].body).id for side in ("left", "right")]
     offset = 0
     for sid, _ in enumerate(skills):
         t = np.arange(frames) / fps
@@ -62,6 +65,11 @@ def synthetic_dataset(
             d.qpos[:] = qpos[k]
             d.qvel[:] = qvel[k]
             datas.append(d)
+        feet_z = np.empty((frames, 2))
+        for k, d in enumerate(datas):
+            mujoco.mj_kinematics(m, d)
+            feet_z[k] = d.xpos[feet_b, 2]
+        contacts.append(feet_z <= feet_z.min(axis=1, keepdims=True) + 0.02)
         x = compute_features(state_from_mjdata(m, datas, fs), fs)
         tt = np.arange(history - 1, frames)
         hist = x[tt[:, None] + np.arange(-history + 1, 1)[None, :]]
@@ -91,7 +99,7 @@ def synthetic_dataset(
         windows=np.concatenate(wins), window_frame=np.concatenate(wframe), window_clip=np.concatenate(wclip),
         window_skill=np.concatenate(wskill), skill_window_start=np.concatenate([[0], np.cumsum(count)[:-1]]),
         skill_window_count=count, feature_mean=features_all.mean(0), feature_std=features_all.std(0),
-        noise_columns=np.zeros(fs.dim, dtype=bool),
+        noise_columns=np.zeros(fs.dim, dtype=bool), foot_contact=np.concatenate(contacts),
         model_joints=[[m.joint(j).name, mujoco.mjtJoint(m.jnt_type[j]).name.removeprefix("mjJNT_").lower(),
                        int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j])] for j in range(m.njnt)],
     )
