@@ -40,6 +40,24 @@ def tiny_config(**train) -> TrainConfig:
     return resolve("small_cpu", "bhl", over)
 
 
+def tb_scalars(tb_dir) -> dict[str, dict[int, float]]:
+    """tag -> {step: value} from the TensorBoard event files (TFRecord framing, Event protos); later wins."""
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    out: dict[str, dict[int, float]] = {}
+    for f in sorted(tb_dir.glob("events.out.tfevents.*")):
+        data, pos = f.read_bytes(), 0
+        while pos < len(data):
+            (n,) = struct.unpack("<Q", data[pos:pos + 8])
+            ev = event_pb2.Event.FromString(data[pos + 12:pos + 12 + n])
+            pos += 12 + n + 4
+            for v in ev.summary.value:
+                out.setdefault(v.tag, {})[ev.step] = v.simple_value
+    return out
+
+
 def params(path):
     ck = checkpoint.load(path)
     return ck, {**ck["ppo"]["actor_critic"], **{f"D.{k}": v for k, v in ck["amp"]["discriminator"].items()}}
@@ -68,6 +86,12 @@ def test_fit_resume_equals_uninterrupted_run(data, capsys):
     for a, b in zip(log_full, log_part):
         assert a["task_reward"] == b["task_reward"] and a["style_reward"] == b["style_reward"]
     assert (part / "config.toml").is_file()
+    # TensorBoard: every iteration's scalars, the resumed part included, equal to log.jsonl
+    tb = tb_scalars(part / "tb")
+    assert sorted(tb["task_reward"]) == [0, 1, 2, 3, 4]
+    for r in log_part:
+        assert tb["task_reward"][r["iteration"]] == pytest.approx(r["task_reward"], rel=1e-6)
+        assert tb["style_reward"][r["iteration"]] == pytest.approx(r["style_reward"], rel=1e-6)
     # the policy check runs on the run directory
     assert main(["rollout", str(part), ds, "--envs", "4", "--steps", "20"]) == 0
     assert "policy rollout: iteration 5" in capsys.readouterr().out

@@ -50,6 +50,10 @@ class EnvConfig:
     # commands
     target_vx: tuple[float, float] = (0.5, 1.5)  # m/s, uniform, robot frame
     target_vy: tuple[float, float] = (0.0, 0.0)
+    # "uniform": v*_x ~ U[target_vx] whatever the skill (the paper). "reference": v*_x ~ U[target_vx_factor] x
+    # the skill's mean reference speed (from the dataset), so no skill is asked for a speed its clips never show
+    target_vx_mode: str = "uniform"
+    target_vx_factor: tuple[float, float] = (0.8, 1.2)
     # initial states
     rsi_prob: float = 0.1  # reference state initialisation probability
     random_heading: bool = True  # random yaw at every reset (RSI and nominal)
@@ -96,6 +100,11 @@ class RunConfig:
     w_task: float = 1.0
     w_energy: float = 0.0  # energy penalty -w_energy sum|tau qdot| / (m g) (trainer/rewards.py); 0 = off
     alive_bonus: float = 0.0  # added to every step's reward
+    # regularisation extras (the paper's G1 sim-to-real terms, SPEC 4): + sum_k w_k exp(-rho_k e_k) over
+    # trainer.env.REGULARIZATION_TERMS: action_rate (action units^2), angular_velocity ((rad/s)^2),
+    # torque ((N m)^2), nominal_pose (rad^2); all weights 0 = off (the paper's robots other than G1)
+    reg_weights: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+    reg_scales: tuple[float, ...] = (0.05, 0.1, 1e-4, 1.0)
     # MT (reward = "mt"): r = sum_k w_k exp(-rho_k err_k^2), terms in trainer.env.TRACKING_TERMS order:
     # q_lower (rad^2), q_upper, qdot ((rad/s)^2), position (root xy, m^2), velocity (vs target, (m/s)^2),
     # orientation (rad^2), angular velocity ((rad/s)^2), torque ((N m)^2), contact_force (weight shares^2)
@@ -301,7 +310,9 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError("env.obs_history, env.num_envs and env.threads must be >= 1")
     if not 0.0 <= e.rsi_prob <= 1.0:
         raise ConfigError("env.rsi_prob must be in [0, 1]")
-    for name in ("target_vx", "target_vy"):
+    if e.target_vx_mode not in ("uniform", "reference"):
+        raise ConfigError(f"env.target_vx_mode must be uniform or reference, not '{e.target_vx_mode}'")
+    for name in ("target_vx", "target_vy", "target_vx_factor"):
         lo_hi = getattr(e, name)
         if len(lo_hi) != 2 or lo_hi[0] > lo_hi[1]:
             raise ConfigError(f"env.{name} must be [lo, hi] with lo <= hi")
@@ -318,6 +329,11 @@ def validate(cfg: TrainConfig) -> None:
     if len(t.mt_weights) != 9 or len(t.mt_scales) != 9:
         raise ConfigError("train.mt_weights and train.mt_scales need 9 values (trainer.env.TRACKING_TERMS: q_lower, "
                           "q_upper, qdot, position, velocity, orientation, angular_velocity, torque, contact_force)")
+    if len(t.reg_weights) != 4 or len(t.reg_scales) != 4:
+        raise ConfigError("train.reg_weights and train.reg_scales need 4 values (trainer.env.REGULARIZATION_TERMS: "
+                          "action_rate, angular_velocity, torque, nominal_pose)")
+    if min(t.reg_weights) < 0 or min(t.reg_scales) < 0:
+        raise ConfigError("train.reg_weights and train.reg_scales must be >= 0")
     if t.w_energy < 0:
         raise ConfigError("train.w_energy must be >= 0 (it is the weight of a penalty)")
     if t.mode not in ("multi", "nscd", "ss"):

@@ -99,6 +99,9 @@ from trainer.rewards import contact_force_error, mechanical_power, support_share
 
 
 # MT reward terms (Piseno et al. IV-A, in the paper's order; definitions in LocomotionEnv.tracking_errors)
+# Regularisation terms (the paper's sim-to-real extras for G1, SPEC 4): squared magnitudes of the action change,
+# base angular velocity, joint torques and the offset from the nominal pose; weighed by train.reg_weights/reg_scales
+REGULARIZATION_TERMS = ("action_rate", "angular_velocity", "torque", "nominal_pose")
 TRACKING_TERMS = ("q_lower", "q_upper", "qdot", "position", "velocity", "orientation", "angular_velocity", "torque",
                   "contact_force")
 
@@ -415,6 +418,9 @@ class LocomotionEnv:
         self.total_steps = 0
         self.ref_frame = np.zeros(N, dtype=np.int64)  # MT: dataset frame the env tracks now
         self._ref_anchor = np.zeros((N, 3))  # MT: (x, y, yaw) placing the tracked clip loop's frame in the world
+        self.skill_speed = self._skill_speeds() if self.cfg.target_vx_mode == "reference" else None
+        if self.skill_speed is not None:
+            self.skill_speed = self._x(self.skill_speed)
         if self.cfg.reference_tracking:
             self._init_tracking()
         # robot weight m g (N, nominal masses): normalises the energy term of the EC baseline
@@ -481,6 +487,7 @@ class LocomotionEnv:
         raw_target = self.q_nominal + cfg.action_scale * a
         alpha = cfg.action_filter_alpha
         self.target = xp.clip(alpha * raw_target + (1.0 - alpha) * self.target, self.ctrl_lo, self.ctrl_hi)
+        action_rate = ((a - self.prev_action) ** 2).sum(1)
         self.prev_action = a
 
         if self.dr is not None:
@@ -527,6 +534,7 @@ class LocomotionEnv:
             "feet_contact": self._tensor(feet_contact),
             "skill": self._tensor(self.skill, copy=True),
         }
+        info["regularization"] = {k: self._to_torch(v) for k, v in self.regularization_errors(action_rate).items()}
         if tracking is not None:
             info["tracking"] = {k: self._to_torch(v) for k, v in tracking.items()}
         if timeouts.any() or self.always_terminal_value_obs:
@@ -546,6 +554,20 @@ class LocomotionEnv:
             self._tensor(timeouts),
             info,
         )
+
+    def regularization_errors(self, action_rate: Any) -> dict[str, Any]:
+        """Squared magnitudes ``(N,)`` of the :data:`REGULARIZATION_TERMS` at the current state.
+
+        ``action_rate``: ``||a_t - a_{t-1}||^2`` of this step's (clipped) policy actions; base angular
+        velocity in the root body frame (rad/s)^2; actuator torques (N m)^2; ``||q - q_nominal||^2`` (rad^2).
+        """
+        qvel = self._qvel
+        return {
+            "action_rate": action_rate,
+            "angular_velocity": (qvel[:, self.root_dof + 3:self.root_dof + 6] ** 2).sum(1),
+            "torque": (self._force ** 2).sum(1),
+            "nominal_pose": ((self._qpos[:, self.act_qpos] - self.q_nominal) ** 2).sum(1),
+        }
 
     def _actions_in(self, actions: torch.Tensor | np.ndarray) -> Any:
         """Actions as a backend array: float64 numpy (mujoco) or a float32 tensor on the physics device (warp)."""
@@ -815,6 +837,20 @@ class LocomotionEnv:
     def _dev(self, t: torch.Tensor) -> torch.Tensor:
         return t if self.device.type == "cpu" else t.to(self.device)
 
+    def _skill_speeds(self) -> np.ndarray:
+        """Mean horizontal root speed (m/s) of each skill's reference frames (``env.target_vx_mode = "reference"``)."""
+        if self.reference is None:
+            raise ConfigError('env.target_vx_mode = "reference" needs the dataset (a reference loader)')
+        ds = self.reference.dataset
+        _, qvel = self._dataset_qpos(np.asarray(ds.qpos, dtype=float), np.asarray(ds.qvel, dtype=float))
+        speed = np.linalg.norm(qvel[:, self.root_dof:self.root_dof + 2], axis=1)
+        skill_of_frame = np.repeat(np.asarray(ds.clip_skill, dtype=np.int64), np.asarray(ds.clip_frames, dtype=np.int64))
+        out = np.array([speed[skill_of_frame == k].mean() if (skill_of_frame == k).any() else np.nan
+                        for k in range(self.num_skills)])
+        if not np.isfinite(out[self.skill_choices]).all():
+            raise ConfigError("a trained skill has no reference frames to take its target speed from", ds.path)
+        return out
+
     # ------------------------------------------------------------------ resets
     def _dataset_qpos(self, qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Reference qpos/qvel (robot-model layout) in this model's layout, mapped by joint name."""
@@ -866,7 +902,10 @@ class LocomotionEnv:
             return
         rng, cfg, m = self.rng, self.cfg, self.model
         self.skill[ids] = self._skill_choices_x[rng.integers(0, len(self.skill_choices), n)]
-        self.target_vel[ids, 0] = rng.uniform(*cfg.target_vx, n)
+        if self.skill_speed is None:
+            self.target_vel[ids, 0] = rng.uniform(*cfg.target_vx, n)
+        else:
+            self.target_vel[ids, 0] = self.skill_speed[self.skill[ids]] * rng.uniform(*cfg.target_vx_factor, n)
         self.target_vel[ids, 1] = rng.uniform(*cfg.target_vy, n)
         if rsi is None:
             rsi = rng.random(n) < cfg.rsi_prob if self.reference is not None else xp.zeros(n, dtype=xp.bool)

@@ -173,11 +173,13 @@ def make_env(policy: LoadedPolicy, ds: AmpDataset | None, num_envs: int, *, dr: 
 
 
 def _tracking_reference(cfg: TrainConfig, ds: AmpDataset | None, seed: int, policy: LoadedPolicy):
-    """The reference clips an MT policy observes (``env.reference_tracking``), else None."""
-    if not cfg.env.reference_tracking:
+    """The dataset loader an env needs: MT's tracked clips (``env.reference_tracking``) or the skills'
+    reference speeds (``env.target_vx_mode = "reference"``); else None."""
+    if not (cfg.env.reference_tracking or cfg.env.target_vx_mode == "reference"):
         return None
     if ds is None:
-        raise MotionkitError("this policy tracks reference clips (MT): it needs the dataset", policy.path)
+        why = "tracks reference clips (MT)" if cfg.env.reference_tracking else "takes its target speeds from the references"
+        raise MotionkitError(f"this policy {why}: it needs the dataset", policy.path)
     from motionkit.dataset import AmpLoader
 
     return AmpLoader(ds, seed=seed)

@@ -21,8 +21,8 @@ windows under a wrong skill as negatives); ``nscd`` conditions only the policy
 one-hot anywhere (SS-Walk).
 
 Run directory ``RUN/``: ``config.toml`` (resolved), ``log.jsonl`` (one JSON
-object per iteration), TensorBoard events under ``tb/`` when tensorboard is
-importable, ``latest.pt`` and ``checkpoints/ckpt_<iteration>.pt``.
+object per iteration), TensorBoard events under ``tb/`` (tensorboardX; view with
+``tensorboard --logdir RUN/tb``), ``latest.pt`` and ``checkpoints/ckpt_<iteration>.pt``.
 ``--resume`` continues from ``latest.pt`` with the stored configuration; with
 the same build and thread count the result equals the uninterrupted run's
 (every RNG, the simulation state, the replay buffer and the optimisers are
@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -59,10 +60,10 @@ from trainer import checkpoint, distributed
 from trainer.amp import AMPTrainer
 from trainer.config import TrainConfig
 from trainer.distributed import DistContext
-from trainer.env import TRACKING_TERMS, LocomotionEnv, PhysicsError
+from trainer.env import REGULARIZATION_TERMS, TRACKING_TERMS, LocomotionEnv, PhysicsError
 from trainer.networks import ActorCritic
 from trainer.ppo import PPO, PolicyStep
-from trainer.rewards import tracking_reward
+from trainer.rewards import exp_terms_reward, tracking_reward
 
 # keys that may differ between a run and its --resume
 RESUMABLE_CHANGES = {
@@ -178,7 +179,8 @@ class Trainer:
         self.env = LocomotionEnv(
             self.robot, cfg.env, features=ds.layout.names, amp_history=ds.history, num_skills=S,
             skills=self.skill_ids, skill_obs=t.mode != "ss",
-            reference=self.rsi_loader if cfg.env.rsi_prob > 0 or cfg.env.reference_tracking else None,
+            reference=self.rsi_loader if (cfg.env.rsi_prob > 0 or cfg.env.reference_tracking
+                                          or cfg.env.target_vx_mode == "reference") else None,
             domain_rand=cfg.domain_rand, seed=seed + 3, device=self.device, backend=cfg.env.backend,
         )
         env = self.env
@@ -192,6 +194,7 @@ class Trainer:
         self.amp_rollout = torch.zeros(T, N, env.amp_obs_dim, device=self.device)
         self.task_rollout = torch.zeros(T, N, device=self.device)
         self.energy_rollout = torch.zeros(T, N, device=self.device)  # the energy term -w_e P / (m g)
+        self.reg_rollout = torch.zeros(T, N, device=self.device)  # the regularisation extras (train.reg_weights)
         self.power_rollout = torch.zeros(T, N, device=self.device)  # P = sum |tau qdot| (W)
         self.tracking_rollout = torch.zeros(T, N, device=self.device)  # MT reward (train.reward = "mt")
         self.use_style = t.reward == "amp"
@@ -260,7 +263,10 @@ class Trainer:
                 self.tracking_rollout[t] = base
             else:
                 base = t_cfg.w_task * task
-            ppo.process_env_step(step, base + t_cfg.alive_bonus + energy, dones, timeouts, boot)
+            reg = (exp_terms_reward(info["regularization"], t_cfg.reg_weights, t_cfg.reg_scales, REGULARIZATION_TERMS)
+                   if any(t_cfg.reg_weights) else torch.zeros_like(task))
+            self.reg_rollout[t] = reg
+            ppo.process_env_step(step, base + t_cfg.alive_bonus + energy + reg, dones, timeouts, boot)
             self.amp_rollout[t] = info["amp_obs"]
             self.task_rollout[t] = task
             self.energy_rollout[t] = energy
@@ -304,9 +310,10 @@ class Trainer:
             "task_reward": float(self.task_rollout.mean()),
             "style_reward": float(style.mean()),
             "energy_reward": float(self.energy_rollout.mean()),
+            "regularization_reward": float(self.reg_rollout.mean()),
             "power": float(self.power_rollout.mean()),
             "reward": float((self.tracking_rollout.mean() if t_cfg.reward == "mt" else t_cfg.w_task * self.task_rollout.mean())
-                            + t_cfg.alive_bonus + self.energy_rollout.mean()
+                            + t_cfg.alive_bonus + self.energy_rollout.mean() + self.reg_rollout.mean()
                             + (t_cfg.w_style * style_used.mean() if self.use_style else 0.0)),
             **({"tracking_reward": float(self.tracking_rollout.mean())} if t_cfg.reward == "mt" else {}),
             "disc_acc_reference": disc.get("acc_reference", float("nan")),
@@ -465,12 +472,12 @@ class Trainer:
             return
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.out_dir / "config.toml").write_text(self.cfg.to_toml())
-        try:
-            from torch.utils.tensorboard import SummaryWriter  # needs the tensorboard package
-        except Exception:
-            self._tb = None
-        else:
-            self._tb = SummaryWriter(str(self.out_dir / "tb"), purge_step=self.iteration)
+        from tensorboardX import SummaryWriter  # writes TensorBoard event files without TensorBoard itself
+
+        # purge_step: a resumed run drops events logged after its checkpoint's iteration
+        # the suffix keeps a resumed run's file apart from the first one's (names carry whole seconds only)
+        self._tb = SummaryWriter(str(self.out_dir / "tb"), purge_step=self.iteration or None,
+                                 filename_suffix=f".start{self.iteration}.pid{os.getpid()}")
 
     def _write_log(self, stats: IterationStats) -> None:
         if self.out_dir is None:

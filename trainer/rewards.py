@@ -66,9 +66,19 @@ def energy_reward(torque, qvel, weight_n: float, w_energy: float):
     return -w_energy * mechanical_power(torque, qvel) / weight_n
 
 
+def exp_terms_reward(errors: dict, weights, scales, terms) -> torch.Tensor:
+    """sum_k w_k exp(-rho_k e_k) over ``terms`` (names of ``errors``, squared errors ``(...)``); terms of
+    weight 0 are skipped. The MT tracking reward and the regularisation extras both have this form."""
+    out = torch.zeros_like(errors[terms[0]])
+    for k, w, rho in zip(terms, weights, scales):
+        if w:
+            out = out + w * torch.exp(-rho * errors[k])
+    return out
+
+
 def tracking_reward(errors: dict, weights, scales, terms) -> torch.Tensor:
     """MT: sum_k w_k exp(-rho_k e_k) over ``terms`` (names of ``errors``, squared errors ``(...)``)."""
-    return sum(w * torch.exp(-rho * errors[k]) for k, w, rho in zip(terms, weights, scales))
+    return exp_terms_reward(errors, weights, scales, terms)
 
 
 def support_share(contact):

@@ -104,7 +104,9 @@ def run_schedule(policy: LoadedPolicy, segments: Sequence[Segment], duration_s: 
     if bad:
         raise MotionkitError(f"the policy was not trained on skills {sorted(set(bad))}", policy.path)
     tracking = policy.cfg.env.reference_tracking
-    ds = load_eval_dataset(policy, dataset) if tracking else None
+    # MT observes its clips; "reference" target speeds are taken from the clips when the env is built
+    needs_ds = tracking or policy.cfg.env.target_vx_mode == "reference"
+    ds = load_eval_dataset(policy, dataset) if needs_ds else None
     env = make_env(policy, ds, 1, dr=dr, seed=seed, skills=policy.trained_skills)
     dt = env.control_dt
     duration = duration_s if duration_s is not None else policy.cfg.env.episode_length_s

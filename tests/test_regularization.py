@@ -1,0 +1,75 @@
+"""The regularisation extras (train.reg_weights, the paper's G1 sim-to-real terms): errors and reward."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from motionkit.errors import ConfigError
+from trainer.config import resolve
+from trainer.env import REGULARIZATION_TERMS, LocomotionEnv
+from trainer.fit import Trainer
+from trainer.rewards import exp_terms_reward
+from trainer.synthetic import synthetic_dataset
+
+torch.set_num_threads(1)
+
+
+def test_errors_at_known_states():
+    from trainer.config import EnvConfig
+
+    env = LocomotionEnv("bhl", EnvConfig(rsi_prob=0.0, threads=1), num_envs=3, seed=0)
+    env.reset()
+    A = env.num_actions
+    a = np.zeros((3, A))
+    a[1, :] = 0.5   # a constant offset: the first step changes the action by 0.5 on every joint
+    a[2, 0] = -2.0
+    _, _, _, _, _, info = env.step(torch.from_numpy(a).float())
+    reg = {k: v.numpy() for k, v in info["regularization"].items()}
+    assert set(reg) == set(REGULARIZATION_TERMS)
+    np.testing.assert_allclose(reg["action_rate"], [0.0, 0.25 * A, 4.0], rtol=1e-6)
+    # the same action again: no change
+    _, _, _, _, _, info = env.step(torch.from_numpy(a).float())
+    np.testing.assert_allclose(info["regularization"]["action_rate"].numpy(), 0.0, atol=1e-12)
+    # the other terms are the squared magnitudes of the state they name
+    q = env._qpos[:, env.act_qpos]
+    np.testing.assert_allclose(info["regularization"]["nominal_pose"].numpy(),
+                               ((q - env.q_nominal) ** 2).sum(1), rtol=1e-5)
+    np.testing.assert_allclose(info["regularization"]["torque"].numpy(), (env._force ** 2).sum(1), rtol=1e-5)
+    w = env._qvel[:, env.root_dof + 3:env.root_dof + 6]
+    np.testing.assert_allclose(info["regularization"]["angular_velocity"].numpy(), (w ** 2).sum(1), rtol=1e-5)
+    assert info["regularization"]["nominal_pose"][1] > info["regularization"]["nominal_pose"][0]
+
+
+def test_exp_terms_reward_formula():
+    errors = {"action_rate": torch.tensor([0.0, 2.0]), "angular_velocity": torch.tensor([1.0, 0.0]),
+              "torque": torch.tensor([5.0, 5.0]), "nominal_pose": torch.tensor([0.0, 0.0])}
+    r = exp_terms_reward(errors, (0.5, 0.25, 0.0, 1.0), (0.1, 2.0, 1.0, 3.0), REGULARIZATION_TERMS)
+    expected = [0.5 + 0.25 * math.exp(-2.0) + 1.0, 0.5 * math.exp(-0.2) + 0.25 + 1.0]
+    np.testing.assert_allclose(r.numpy(), expected, rtol=1e-6)
+
+
+def test_training_adds_the_terms_and_logs_them(tmp_path):
+    synthetic_dataset("bhl", tmp_path / "bhl.h5", features=("joint_pos", "joint_vel", "feet_pos_local", "feet_vel_local"))
+    tiny = ["env.num_envs=4", "ppo.num_steps_per_env=4", "policy.actor_hidden=[16]", "policy.critic_hidden=[16]",
+            "amp.hidden=[16]", "train.disc_batch_size=32", "train.disc_updates=1", "env.threads=1",
+            "amp.replay_capacity=200", "train.iterations=2"]
+    off = Trainer(resolve("small_cpu", "bhl", tiny), tmp_path / "bhl.h5", "bhl", None).run()
+    assert all(s.values["regularization_reward"] == 0.0 for s in off)
+    on = Trainer(resolve("small_cpu", "bhl", tiny + ["train.reg_weights=[0.5, 0.0, 0.0, 0.25]"]),
+                 tmp_path / "bhl.h5", "bhl", None).run()
+    for s in on:  # each term is in (0, w]: the sum is in (0, 0.75]
+        assert 0.0 < s.values["regularization_reward"] <= 0.75
+
+
+def test_bad_regularization_config():
+    with pytest.raises(ConfigError, match="4 values"):
+        resolve("small_cpu", "bhl", ["train.reg_weights=[0.1, 0.1]"])
+    with pytest.raises(ConfigError, match=">= 0"):
+        resolve("small_cpu", "bhl", ["train.reg_weights=[-0.1, 0, 0, 0]"])
+    cfg = resolve("paper", "g1", [])
+    assert cfg.train.reg_weights == (0.2, 0.1, 0.1, 0.1)  # G1's config turns the paper's extras on
+    assert not any(resolve("paper", "bhl", []).train.reg_weights)
