@@ -96,8 +96,16 @@ def test_eval_cli_end_to_end(runs, tmp_path, capsys):
     assert m.shape == (3, 3) and np.isfinite(m).all() and (m >= 0).all()
     assert col["ok"] == all(m[i, i] <= m[i].min() for i in range(3))
     md = (out / "eval.md").read_text()
-    for text in ("Table II", "Table III", "Sim-DR", "pose error CW", "velocity RMSE J", "Mode collapse", "Verdict"):
+    for text in ("Table II", "Table III", "Sim-DR", "pose error CW", "velocity RMSE J", "Mode collapse", "Verdict",
+                 "## Gait", "cadence policy"):
         assert text in md
+    # gait: the reference's numbers come from the dataset's foot contacts, one entry per skill
+    assert set(r["reference_gait"]) == set(SKILLS)
+    for name in SKILLS:
+        g = r["sim"]["skills"][name]["gait"]
+        assert set(g) == {"cadence", "stance_s", "swing_s", "double_support", "flight"}
+        for share in ("double_support", "flight"):
+            assert not finite(g[share]) or 0.0 <= g[share] <= 1.0
     assert (out / "collapse.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # outputs are not replaced silently
     assert cli(["eval", str(run), "--episodes", "1", "--out", str(out)]) == 2
@@ -178,3 +186,28 @@ def test_schedule_transitions(runs, tmp_path, capsys):
     bad.write_text('[[segment]]\ntime = 0.0\nskill = "moonwalk"\nvx = 1\n')
     assert cli(["eval", str(run), "--schedule", str(bad), "--out", str(tmp_path / "b")]) == 2
     assert "unknown skill 'moonwalk'" in capsys.readouterr().err
+
+
+def test_gait_metrics_against_constructed_contacts(runs):
+    from motionkit.dataset import read_dataset
+    from motionkit.quality import gait_statistics
+    from trainer.evaluate import episode_gait, reference_gait
+
+    fps = 30.0
+    t = np.arange(120)
+    walk = np.stack([(t % 30) < 18, ((t + 15) % 30) < 18], axis=1)
+    g = episode_gait(walk, fps, skip_s=1.0)  # the first 30 frames are skipped
+    assert g["cadence"] == pytest.approx(120.0) and g["stance_s"] == pytest.approx(0.6)
+    assert g["swing_s"] == pytest.approx(0.4) and g["double_support"] == pytest.approx(0.2) and g["flight"] == 0.0
+    standing = episode_gait(np.ones((90, 2), dtype=bool), fps)
+    assert not finite(standing["cadence"]) and standing["double_support"] == 1.0
+    assert all(not finite(v) for v in episode_gait(walk[:20], fps).values())  # shorter than the skipped second
+    # reference gait: frame-weighted over the skill's clips, from the packed foot contacts
+    d, _ = runs
+    ds = read_dataset(d / "bhl.h5")
+    ref = reference_gait(ds)
+    for k, name in enumerate(ds.skill_names):
+        (o, n), = [(o, n) for o, n, sk in zip(ds.clip_offsets, ds.clip_frames, ds.clip_skill) if sk == k]
+        expect = gait_statistics(ds.foot_contact[o:o + n], ds.fps)
+        assert ref[name]["double_support"] == pytest.approx(expect.double_support)
+        assert ref[name]["flight"] == pytest.approx(expect.flight)

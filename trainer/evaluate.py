@@ -269,6 +269,12 @@ class MetricSettings:
     fps: float = 30.0  # control rate (set from the robot)
 
 
+def _weighted_nan_mean(values: Sequence[float], weights: Sequence[float]) -> float:
+    v, w = np.asarray(values, dtype=float), np.asarray(weights, dtype=float)
+    ok = np.isfinite(v)
+    return float((v[ok] * w[ok]).sum() / w[ok].sum()) if ok.any() else float("nan")
+
+
 def _nan_mean(values: Sequence[float]) -> float:
     x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
     return float(x.mean()) if x.size else float("nan")
@@ -291,7 +297,36 @@ def episode_metrics(ep: Episode, references: list[np.ndarray], st: MetricSetting
         "velocity_rmse": metrics.velocity_rmse(vt, ep.base_vel) if has else float("nan"),
         "mean_vx": float(ep.base_vel[:, 0].mean()) if has else float("nan"),
         "feet_contact_share": float(ep.feet_contact.any(axis=1).mean()) if has else float("nan"),
+        **episode_gait(ep.feet_contact, st.fps),
     }
+
+
+GAIT_METRICS = ("cadence", "stance_s", "swing_s", "double_support", "flight")
+
+
+def episode_gait(contact: np.ndarray, fps: float, skip_s: float = 1.0) -> dict[str, float]:
+    """:data:`GAIT_METRICS` of a contact trajectory ``(T, 2)`` after its first ``skip_s`` (the start from
+    the nominal pose); NaN where undefined (too short, no complete phase, no steps)."""
+    from motionkit.quality import gait_statistics
+
+    c = np.asarray(contact, dtype=bool)[int(round(skip_s * fps)):]
+    if len(c) < 2:
+        return {m: float("nan") for m in GAIT_METRICS}
+    g = gait_statistics(c, fps)
+    return {m: float("nan") if getattr(g, m) is None else float(getattr(g, m)) for m in GAIT_METRICS}
+
+
+def reference_gait(ds: AmpDataset) -> dict[str, dict[str, float]]:
+    """Per skill name: :data:`GAIT_METRICS` of its reference clips (frame-weighted mean over clips), from the
+    dataset's ``foot_contact``; empty when the dataset has none (packed before it existed)."""
+    if ds.foot_contact is None:
+        return {}
+    out: dict[str, dict[str, float]] = {}
+    for k, name in enumerate(ds.skill_names):
+        rows = [(episode_gait(ds.foot_contact[o:o + n], ds.fps, skip_s=0.0), n)
+                for o, n, sk in zip(ds.clip_offsets, ds.clip_frames, ds.clip_skill) if sk == k]
+        out[name] = {m: _weighted_nan_mean([r[m] for r, _ in rows], [w for _, w in rows]) for m in GAIT_METRICS}
+    return out
 
 
 def skill_summary(eps: list[Episode], per_ep: list[dict[str, Any]], max_steps: int) -> dict[str, Any]:
@@ -313,6 +348,7 @@ def skill_summary(eps: list[Episode], per_ep: list[dict[str, Any]], max_steps: i
         "mean_episode_length": metrics.mean_episode_length([e.length for e in eps], max_steps),
         **table2(ok_eps, ok_metrics),
         "all_episodes": table2(eps, per_ep),
+        "gait": {m: _nan_mean([e[m] for e in per_ep]) for m in GAIT_METRICS},
         "episode_list": per_ep,
     }
 
@@ -386,6 +422,7 @@ def evaluate_checkpoint(path: str | Path, dataset: str | Path | AmpDataset | Non
         "settings": {"window_s": st.window_s, "pose_mode": st.pose_mode, "energy_edges": st.energy_edges,
                      "fps": st.fps, "pose_joints": pose_joints},
         "sim": sim, "sim_dr": sim_dr,
+        "reference_gait": reference_gait(ds),
         "collapse": collapse_from_episodes(by_skill, refs, ds.fps, st),
     }
 
@@ -421,12 +458,16 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
         for name in first["evaluated_skills"]:
             sk[name]["all_episodes"] = {m: _stat([r[setting]["skills"][name]["all_episodes"][m] for r in runs])
                                         for m in TABLE2_METRICS}
+        for name in first["evaluated_skills"]:
+            sk[name]["gait"] = {m: _stat([r[setting]["skills"][name].get("gait", {}).get(m, float("nan"))
+                                          for r in runs]) for m in GAIT_METRICS}
         out[setting] = {"skills": sk, "all": {m: _stat([r[setting]["all"][m] for r in runs])
                                               for m in ("success_rate", "mean_episode_length")}}
     mats = np.array([r["collapse"]["matrix"] for r in runs], dtype=float)
     with np.errstate(all="ignore"):
         mean = np.nanmean(mats, axis=0) if np.isfinite(mats).any() else mats[0]
     verdict = metrics.collapse_verdict(mean, first["collapse"]["row_skills"])
+    out["reference_gait"] = first.get("reference_gait", {})
     out["collapse"] = {"matrix": mean.tolist(), "std": (mats.std(axis=0, ddof=1) if len(runs) > 1
                                                         else np.zeros_like(mean)).tolist(),
                        "row_skills": verdict.row_skills, "row_ok": verdict.row_ok.tolist(), "ok": verdict.ok,
@@ -553,6 +594,26 @@ def render_markdown(res: dict[str, Any]) -> str:
                 continue
             row += [_fmt(summ[setting]["skills"][s]["success_rate"], 2),
                     _fmt(summ[setting]["skills"][s]["mean_episode_length"], 1)]
+        lines.append("| " + " | ".join(row) + " |")
+    lines.append("")
+
+    ref_gait = summ.get("reference_gait") or {}
+    lines.append("## Gait (Sim, all episodes after their first second): policy vs the skill's reference clips")
+    lines.append("")
+    lines.append("Cadence in touchdowns a minute, stance and swing in s (complete phases), double support and "
+                 "flight as shares of the time; reference: the dataset's foot contacts.")
+    lines.append("")
+    head = ["skill"] + [f"{m} {who}" for m in GAIT_METRICS for who in ("policy", "ref")]
+    lines.append("| " + " | ".join(head) + " |")
+    lines.append("|" + "---|" * len(head))
+    for s_name in skills:
+        g = summ["sim"]["skills"][s_name].get("gait", {})
+        row = [s_name]
+        for m in GAIT_METRICS:
+            digits = 0 if m == "cadence" else 2
+            row.append(_fmt(g[m], digits) if m in g else "-")
+            rv = ref_gait.get(s_name, {}).get(m)
+            row.append(_fmt(rv, digits))
         lines.append("| " + " | ".join(row) + " |")
     lines.append("")
 
