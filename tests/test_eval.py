@@ -182,6 +182,13 @@ def test_schedule_transitions(runs, tmp_path, capsys):
     assert s["skill"] == want
     assert set(s["target_vx"]) <= {0.4, 0.7, 1.0} and all(np.isfinite(s["torque_abs_sum"]))
     assert (out / "schedule.png").read_bytes()[:4] == b"\x89PNG"
+    summ = res["segment_summary"]  # per segment: its steps, mean speed after 1 s of settling, gait
+    assert [g["skill"] for g in summ] == ["cat-walk", "walk", "jog"] and [g["target_vx"] for g in summ] == [0.4, 0.7, 1.0]
+    assert sum(g["steps"] for g in summ) == n
+    if res["fell_at_s"] is None:
+        assert [g["steps"] for g in summ] == [30, 30, 30]
+        # 1-s segments are all settling time: no speed or gait is reported for them
+        assert all(not finite(g["mean_vx"]) and not finite(g["cadence"]) for g in summ)
     bad = tmp_path / "bad.toml"
     bad.write_text('[[segment]]\ntime = 0.0\nskill = "moonwalk"\nvx = 1\n')
     assert cli(["eval", str(run), "--schedule", str(bad), "--out", str(tmp_path / "b")]) == 2

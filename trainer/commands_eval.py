@@ -87,6 +87,10 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
     s = res["series"]
     fell = f"fell at {res['fell_at_s']:.2f} s" if res["fell_at_s"] is not None else "no fall"
     print(f"schedule: {len(res['segments'])} segments, {res['duration_s']:g} s, {len(s['t'])} steps recorded, {fell}")
+    for g in res["segment_summary"]:
+        print(f"  {g['skill']:>10s} at {g['target_vx']:.2f} m/s: {g['steps']} steps, mean vx {g['mean_vx']:.2f} m/s, "
+              f"cadence {g['cadence']:.0f}/min, stance {g['stance_s']:.2f} s, swing {g['swing_s']:.2f} s, "
+              f"double support {g['double_support']:.2f}, flight {g['flight']:.2f}")
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 

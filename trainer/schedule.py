@@ -152,10 +152,32 @@ def run_schedule(policy: LoadedPolicy, segments: Sequence[Segment], duration_s: 
                          ("contact_right", bool(feet[1])), ("torque_abs_sum", float(np.abs(force[0]).sum()))):
             rec[key].append(val)
     return {"format": "trainer.schedule", "version": 1, "checkpoint": str(policy.path), "robot": policy.robot.name,
+            "segment_summary": segment_summary(rec, segments, dt),
             "iteration": policy.iteration, "skill_names": policy.skill_names, "dr": bool(dr), "seed": seed,
             "dt_s": dt, "duration_s": duration, "fell_at_s": fell,
             "segments": [{"time": s.time_s, "skill": s.skill, "vx": s.vx, "vy": s.vy} for s in segments],
             "series": rec}
+
+
+def segment_summary(rec: dict[str, list], segments: Sequence[Segment], dt: float,
+                    settle_s: float = 1.0) -> list[dict[str, Any]]:
+    """Per segment: the commanded skill and speed, the mean forward velocity and the gait
+    (:data:`trainer.evaluate.GAIT_METRICS`) over its recorded steps after ``settle_s`` (the transition)."""
+    from trainer.evaluate import episode_gait
+
+    t = np.asarray(rec["t"], dtype=float)
+    contact = np.stack([np.asarray(rec["contact_left"], dtype=bool), np.asarray(rec["contact_right"], dtype=bool)],
+                       axis=1) if len(t) else np.zeros((0, 2), dtype=bool)
+    out = []
+    for i, seg in enumerate(segments):
+        end = segments[i + 1].time_s if i + 1 < len(segments) else np.inf
+        sel = (t > seg.time_s) & (t <= end)
+        vx = np.asarray(rec["vx"], dtype=float)[sel]
+        out.append({"skill": seg.skill, "target_vx": seg.vx, "steps": int(sel.sum()),
+                    "mean_vx": float(vx[int(round(settle_s / dt)):].mean()) if len(vx) > round(settle_s / dt)
+                    else float("nan"),
+                    **episode_gait(contact[sel], 1.0 / dt, skip_s=settle_s)})
+    return out
 
 
 def plot_schedule(res: dict[str, Any], path: str | Path, force: bool = False) -> Path:
