@@ -218,3 +218,30 @@ def test_gait_metrics_against_constructed_contacts(runs):
         expect = gait_statistics(ds.foot_contact[o:o + n], ds.fps)
         assert ref[name]["double_support"] == pytest.approx(expect.double_support)
         assert ref[name]["flight"] == pytest.approx(expect.flight)
+
+
+def test_eval_compares_methods_in_one_table(runs, tmp_path, capsys):
+    d, (run0, run1) = runs
+    ec = d / "run_ec"
+    if not ec.exists():
+        Trainer(resolve("ec", "bhl", TINY + ["env.rsi_prob=0.0"]), d / "bhl.h5", "bhl", ec).run()
+    out = tmp_path / "cmp"
+    assert cli(["eval", str(run0), str(ec), str(run1), "--dataset", str(d / "bhl.h5"), "--episodes", "1",
+                "--steps", "40", "--out", str(out)]) == 0
+    res = json.loads((out / "eval.json").read_text())
+    assert [m["method"] for m in res["methods"]] == ["Ours", "EC"]
+    assert [m["runs"] for m in res["methods"]] == [[0, 2], [1]]  # seeds of one method are summarised together
+    assert res["methods"][0]["summary"]["runs"] == 2 and res["methods"][1]["summary"]["runs"] == 1
+    assert [r["method"] for r in res["runs"]] == ["Ours", "EC", "Ours"]
+    md = (out / "eval.md").read_text()
+    assert "2 methods compared" in md and "| Ours (bhl) |" in md and "| EC (bhl) |" in md
+    table2 = md.split("## Table II")[1].split("##")[0]
+    assert len([ln for ln in table2.splitlines() if ln.startswith("| Ours") or ln.startswith("| EC")]) == 2
+    assert "# Ours" in md and "# EC" in md and "### Gait" in md  # each method's own sections follow
+    for name in ("collapse_Ours.png", "collapse_EC.png"):
+        assert (out / name).read_bytes()[:4] == b"\x89PNG"
+    assert not (out / "collapse.png").exists()
+    # an existing per-method heatmap is refused like the other outputs
+    assert cli(["eval", str(run0), str(ec), "--dataset", str(d / "bhl.h5"), "--episodes", "1", "--steps", "5",
+                "--out", str(out)]) == 2
+    assert "--force" in capsys.readouterr().err

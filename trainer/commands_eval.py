@@ -22,8 +22,8 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="paper metrics of trained checkpoints (pose error, energy, velocity RMSE, "
                                     "success rate, mode collapse)")
     e.add_argument("checkpoints", nargs="+", metavar="RUN_OR_CHECKPOINT",
-                   help="checkpoint file(s) or run director(y/ies) (their latest.pt); several (e.g. seeds) give "
-                        "mean and std")
+                   help="checkpoint file(s) or run director(y/ies) (their latest.pt); several runs of one method "
+                        "(e.g. seeds) give mean and std, several methods (Ours, NSCD, SS, EC, MT) a row each")
     e.add_argument("--episodes", type=int, default=10, help="episodes per skill and setting (default 10)")
     e.add_argument("--dr", action="store_true",
                    help="also evaluate with the config's domain randomization (Sim-DR, Table III)")

@@ -385,6 +385,23 @@ def collapse_from_episodes(by_skill: dict[int, list[Episode]], refs: list[list[n
             "ok": res.ok, "episodes": used}
 
 
+def method_label(policy: LoadedPolicy) -> str:
+    """The paper's name of the method a checkpoint was trained with (rows of Table II / III).
+
+    ``Ours`` (AMP, skill-conditioned policy and discriminator), ``NSCD``, ``SS-<skill>``, ``EC``, ``MT``.
+    """
+    t = policy.cfg.train
+    if t.reward == "mt":
+        return "MT"
+    if t.reward == "ec":
+        return "EC"
+    if t.mode == "nscd":
+        return "NSCD"
+    if t.mode == "ss":
+        return "SS-" + (t.single_skill or policy.skill_names[policy.trained_skills[0]])
+    return "Ours"
+
+
 def evaluate_checkpoint(path: str | Path, dataset: str | Path | AmpDataset | None = None, *, episodes: int = 10,
                         skills: Sequence[str] | None = None, dr: bool = False, seed: int = 0,
                         steps: int | None = None, settings: MetricSettings | None = None) -> dict[str, Any]:
@@ -416,7 +433,8 @@ def evaluate_checkpoint(path: str | Path, dataset: str | Path | AmpDataset | Non
         sim_dr, _ = evaluate_setting(policy, ds, refs, ids, episodes, dr=True, seed=seed, steps=steps, st=st)
     return {
         "checkpoint": str(policy.path), "iteration": policy.iteration, "robot": policy.robot.name,
-        "mode": policy.cfg.train.mode, "seed": policy.cfg.train.seed, "skill_names": policy.skill_names,
+        "mode": policy.cfg.train.mode, "method": method_label(policy), "seed": policy.cfg.train.seed,
+        "skill_names": policy.skill_names,
         "evaluated_skills": [policy.skill_names[i] for i in ids], "dataset": str(ds.path) if ds.path else ds.name,
         "episodes_per_skill": episodes, "eval_seed": seed,
         "settings": {"window_s": st.window_s, "pose_mode": st.pose_mode, "energy_edges": st.energy_edges,
@@ -480,9 +498,36 @@ def evaluate(paths: Sequence[str | Path], dataset: str | Path | None = None, **k
     if not paths:
         raise MotionkitError("no checkpoint to evaluate")
     runs = [evaluate_checkpoint(p, dataset, **kw) for p in paths]
-    return {"format": EVAL_FORMAT, "version": EVAL_VERSION, "robot": runs[0]["robot"],
-            "skill_names": runs[0]["skill_names"], "evaluated_skills": runs[0]["evaluated_skills"],
-            "runs": runs, "summary": summarize(runs)}
+    return group_results(runs)
+
+
+def group_results(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The ``eval.json`` content of evaluated checkpoints: runs of one method (e.g. seeds) are summarised
+    together (mean, std); several methods (``Ours``, ``MT``, ``EC``, ...) of the same robot and dataset
+    skills are compared side by side (``methods``; ``summary`` is then the first method's)."""
+    first = runs[0]
+    for r in runs[1:]:
+        if r["robot"] != first["robot"] or r["skill_names"] != first["skill_names"]:
+            raise MotionkitError("runs compared in one table must share the robot and the dataset's skills "
+                                 f"({first['checkpoint']} vs {r['checkpoint']})")
+    labels = list(dict.fromkeys(r["method"] for r in runs))
+    methods = []
+    for label in labels:
+        idx = [i for i, r in enumerate(runs) if r["method"] == label]
+        group = [runs[i] for i in idx]
+        methods.append({"method": label, "runs": idx, "evaluated_skills": group[0]["evaluated_skills"],
+                        "summary": summarize(group)})
+    return {"format": EVAL_FORMAT, "version": EVAL_VERSION, "robot": first["robot"],
+            "skill_names": first["skill_names"], "evaluated_skills": methods[0]["evaluated_skills"],
+            "runs": runs, "summary": methods[0]["summary"], "methods": methods}
+
+
+def method_result(res: dict[str, Any], k: int) -> dict[str, Any]:
+    """The single-method view of ``res`` for its ``k``-th method (what :func:`render_markdown` draws)."""
+    m = res["methods"][k]
+    runs = [res["runs"][i] for i in m["runs"]]
+    return {**res, "runs": runs, "summary": m["summary"], "evaluated_skills": m["evaluated_skills"],
+            "methods": [{**m, "runs": list(range(len(runs)))}]}
 
 
 # --------------------------------------------------------------------------- output
@@ -537,7 +582,60 @@ DIGITS = {"pose_error": 3, "energy": None, "velocity_rmse": 3, "success_rate": 2
 
 
 def render_markdown(res: dict[str, Any]) -> str:
-    """Tables II and III of the paper, episode statistics and the collapse matrix, as markdown."""
+    """Tables II and III of the paper, episode statistics, gait and the collapse matrix, as markdown.
+
+    With several methods: Table II and III with a row per method first, then each method's own sections."""
+    methods = res.get("methods") or [{"method": res["runs"][0].get("method", "Ours"), "runs": list(range(len(res["runs"]))),
+                                      "evaluated_skills": res["evaluated_skills"], "summary": res["summary"]}]
+    if len(methods) == 1:
+        return _render_method(res)
+    return _render_comparison(res, methods)
+
+
+def _render_comparison(res: dict[str, Any], methods: list[dict[str, Any]]) -> str:
+    skills = [s for s in res["skill_names"] if any(s in m["evaluated_skills"] for m in methods)]
+    lines = [f"# Evaluation: {res['robot']}, {len(methods)} methods compared", ""]
+    lines.append("Methods: " + "; ".join(
+        f"{m['method']} ({len(m['runs'])} run{'s' if len(m['runs']) > 1 else ''}: "
+        + ", ".join(f"`{res['runs'][i]['checkpoint']}`" for i in m["runs"]) + ")" for m in methods))
+    lines.append("Mean ± std over each method's runs; Table II on successful episodes (– : none, or a skill "
+                 "the method was not trained on); pose error in rad, energy in J, velocity RMSE in m/s.")
+    lines.append("")
+    lines.append("## Table II: pose error, energy, target-velocity RMSE (Sim)")
+    lines.append("")
+    head = ["method"] + [f"{lab} {_abbrev(s)}" for lab in ("pose error", "energy", "velocity RMSE") for s in skills]
+    lines.append("| " + " | ".join(head) + " |")
+    lines.append("|" + "---|" * len(head))
+    for m in methods:
+        src = m["summary"]["sim"]["skills"]
+        row = [f"{m['method']} ({res['robot']})"]
+        for metric in TABLE2_METRICS:
+            row += [_fmt(src[s][metric], DIGITS[metric]) if s in src else "–" for s in skills]
+        lines.append("| " + " | ".join(row) + " |")
+    lines.append("")
+    dr = all(m["summary"]["sim_dr"] is not None for m in methods)
+    lines.append("## Table III: success rate (episode survives the time limit)")
+    lines.append("")
+    lines.append("| method | Sim |" + (" Sim-DR |" if dr else "") + " collapse check |")
+    lines.append("|---|---|" + ("---|" if dr else "") + "---|")
+    for m in methods:
+        summ = m["summary"]
+        cells = [m["method"], _fmt(summ["sim"]["all"]["success_rate"], 2)]
+        if dr:
+            cells.append(_fmt(summ["sim_dr"]["all"]["success_rate"], 2))
+        cells.append("passes" if summ["collapse"]["ok"] else "fails")
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    for k, m in enumerate(methods):
+        sub = _render_method(method_result(res, k))
+        lines.append(f"# {m['method']}")
+        lines.append("")
+        lines += ["#" + ln if ln.startswith("#") else ln for ln in sub.splitlines()[1:]]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _render_method(res: dict[str, Any]) -> str:
     summ, runs = res["summary"], res["runs"]
     skills = res["evaluated_skills"]
     n = summ["runs"]
@@ -703,7 +801,13 @@ def write_outputs(res: dict[str, Any], out_dir: str | Path, force: bool = False)
     with atomic_output(out_dir / "eval.md", force=force) as tmp:
         tmp.write_text(render_markdown(res))
     paths.append(out_dir / "eval.md")
-    paths.append(plot_collapse(res, out_dir / "collapse.png", force=force))
+    methods = res.get("methods") or []
+    if len(methods) <= 1:
+        paths.append(plot_collapse(res, out_dir / "collapse.png", force=force))
+    else:
+        for k, m in enumerate(methods):
+            name = "".join(c if c.isalnum() or c in "-_" else "_" for c in m["method"])
+            paths.append(plot_collapse(method_result(res, k), out_dir / f"collapse_{name}.png", force=force))
     return paths
 
 
@@ -711,7 +815,6 @@ def check_outputs(out_dir: str | Path, force: bool) -> None:
     """Refuse (one line) before any work when an output exists and ``force`` is not given."""
     if force:
         return
-    for name in OUTPUT_FILES:
-        p = Path(out_dir) / name
+    for p in [Path(out_dir) / name for name in OUTPUT_FILES] + sorted(Path(out_dir).glob("collapse_*.png")):
         if p.exists():
             raise MotionkitError("output exists; use --force to overwrite", p)
