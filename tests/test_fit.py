@@ -179,3 +179,20 @@ def test_config_resolution():
     import tomllib
 
     assert TrainConfig.from_dict(tomllib.loads(text)).to_dict() == resolve("paper").to_dict()
+
+
+@pytest.mark.parametrize("robot", ["g1", "bhl", "cassie", "digit"])
+def test_every_shipped_config_resolves(robot):
+    from pathlib import Path
+
+    import trainer
+
+    names = sorted(p.stem for p in (Path(trainer.__file__).parent / "configs").glob("*.toml")
+                   if p.stem not in ("g1", "bhl", "cassie", "digit"))  # robot overrides merge automatically
+    assert {"paper", "small_cpu", "ec", "mt", "nscd", "ss_walk"} <= set(names)
+    modes = {}
+    for name in names:
+        cfg = resolve(name, robot, [])
+        modes[name] = (cfg.train.mode, cfg.train.reward)
+    assert modes["nscd"] == ("nscd", "amp") and modes["ss_walk"] == ("ss", "amp")
+    assert modes["ec"][1] == "ec" and modes["mt"][1] == "mt" and modes["paper"] == ("multi", "amp")
