@@ -196,3 +196,20 @@ def test_every_shipped_config_resolves(robot):
         modes[name] = (cfg.train.mode, cfg.train.reward)
     assert modes["nscd"] == ("nscd", "amp") and modes["ss_walk"] == ("ss", "amp")
     assert modes["ec"][1] == "ec" and modes["mt"][1] == "mt" and modes["paper"] == ("multi", "amp")
+
+
+def test_configs_of_earlier_versions_still_load():
+    # checkpoints written before the MT position/contact-force terms stored 7 MT weights and scales
+    import tomllib
+
+    raw = tomllib.loads(TrainConfig().to_toml())
+    raw["train"]["mt_weights"] = [0.3, 0.1, 0.1, 0.2, 0.15, 0.1, 0.05]
+    raw["train"]["mt_scales"] = [5.0, 5.0, 0.01, 4.0, 5.0, 0.1, 1e-4]
+    cfg = TrainConfig.from_dict(raw, "checkpoint")
+    assert cfg.train.mt_weights == (0.3, 0.1, 0.1, 0.0, 0.2, 0.15, 0.1, 0.05, 0.0)  # new terms off: same reward
+    assert cfg.train.mt_scales[:3] == (5.0, 5.0, 0.01) and cfg.train.mt_scales[4:8] == (4.0, 5.0, 0.1, 1e-4)
+    raw["train"]["mt_scales"] = [1.0, 2.0]  # inconsistent lengths are still refused
+    from trainer.config import validate
+
+    with pytest.raises(ConfigError, match="9 values"):
+        validate(TrainConfig.from_dict(raw, "checkpoint"))

@@ -145,8 +145,30 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, raw: dict[str, Any], where: str = "config") -> "TrainConfig":
         cfg = cls()
-        apply_dict(cfg, raw, where)
+        apply_dict(cfg, _migrate(raw), where)
         return cfg
+
+
+# MT terms before the global-position and contact-force terms were added (checkpoints written until
+# 2026-12-13): q_lower, q_upper, qdot, velocity, orientation, angular_velocity, torque
+_MT_TERMS_V1 = 7
+_MT_V1_TO_V2 = (0, 1, 2, None, 3, 4, 5, 6, None)  # new term k <- old term (None: the new terms)
+
+
+def _migrate(raw: dict[str, Any]) -> dict[str, Any]:
+    """Read configurations stored by earlier versions: 7 MT weights/scales become the 9 of today with the
+    two new terms at weight 0 (so an old run keeps its reward; its scales get today's defaults)."""
+    train = raw.get("train")
+    if not isinstance(train, dict) or len(train.get("mt_weights", ())) != _MT_TERMS_V1:
+        return raw
+    new_w, new_s = RunConfig().mt_weights, RunConfig().mt_scales
+    w, sc = list(train["mt_weights"]), list(train.get("mt_scales", new_s))
+    if len(sc) != _MT_TERMS_V1:
+        return raw  # inconsistent: let validation name the problem
+    train = {**train,
+             "mt_weights": [0.0 if o is None else w[o] for o in _MT_V1_TO_V2],
+             "mt_scales": [new_s[k] if o is None else sc[o] for k, o in enumerate(_MT_V1_TO_V2)]}
+    return {**raw, "train": train}
 
 
 SECTIONS = ("env", "domain_rand", "policy", "ppo", "amp", "train")
