@@ -3,8 +3,9 @@
 :func:`render_frames` draws states of a MuJoCo model offscreen with MuJoCo's own
 renderer (EGL on a headless Linux machine; ``motionkit`` sets ``MUJOCO_GL=egl``
 when there is no display and the user chose nothing). The camera follows the
-root body from the side of its initial heading, so forward progress shows as the
-floor's checker pattern moving under the robot.
+root body from the side of its current heading (a profile view even when the
+robot turns), so forward progress shows as the floor's checker pattern moving
+under the robot.
 
 :func:`write_contact_sheet` lays frames out in a grid, each titled with its
 time, above a gait diagram (stance phases of every foot as bars) and the base
@@ -33,7 +34,7 @@ class CameraSettings:
 
     width: int = 320
     height: int = 240
-    azimuth: float = 90.0        # degrees from the tracked body's initial heading: 90 = side view
+    azimuth: float = 90.0        # degrees from the tracked body's heading: 90 = side view
     elevation: float = -12.0     # degrees, negative = from above
     distance: float = 3.2        # x the root body's initial height above the floor
 
@@ -79,8 +80,8 @@ def render_frames(model: mujoco.MjModel, qpos: np.ndarray, body: int,
             if scale is None:
                 scale = max(0.3, float(p[2]))
                 camera.distance = cam.distance * scale
-                x_axis = data.xmat[body].reshape(3, 3)[:, 0]
-                camera.azimuth = float(np.degrees(np.arctan2(x_axis[1], x_axis[0]))) + cam.azimuth
+            x_axis = data.xmat[body].reshape(3, 3)[:, 0]  # the body's heading: a side view even as it turns
+            camera.azimuth = float(np.degrees(np.arctan2(x_axis[1], x_axis[0]))) + cam.azimuth
             camera.lookat[:] = (p[0], p[1], 0.55 * scale)
             renderer.update_scene(data, camera)
             images.append(renderer.render().copy())
