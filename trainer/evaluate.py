@@ -630,7 +630,10 @@ def _render_comparison(res: dict[str, Any], methods: list[dict[str, Any]]) -> st
         sub = _render_method(method_result(res, k))
         lines.append(f"# {m['method']}")
         lines.append("")
-        lines += ["#" + ln if ln.startswith("#") else ln for ln in sub.splitlines()[1:]]
+        body = sub.splitlines()[1:]
+        while body and not body[0].strip():
+            body.pop(0)
+        lines += ["#" + ln if ln.startswith("#") else ln for ln in body]
         lines.append("")
     return "\n".join(lines)
 
