@@ -73,3 +73,52 @@ def test_bad_regularization_config():
     cfg = resolve("paper", "g1", [])
     assert cfg.train.reg_weights == (0.2, 0.1, 0.1, 0.1)  # G1's config turns the paper's extras on
     assert not any(resolve("paper", "bhl", []).train.reg_weights)
+
+
+def test_feet_air_time_counts_swing_and_reports_touchdowns():
+    from trainer.config import EnvConfig
+
+    env = LocomotionEnv("bhl", EnvConfig(rsi_prob=0.0, threads=1, random_heading=False), num_envs=2, seed=0)
+    env.reset()
+    dt = env.control_dt
+    rng = np.random.default_rng(0)
+    seen = []
+    for _ in range(60):
+        prev_air = env.feet_air_time.copy()
+        prev_down = env._feet_down.copy()
+        _, _, _, dones, _, info = env.step(torch.from_numpy(rng.normal(0, 1.0, (2, env.num_actions))).float())
+        air = info["air_time_at_touchdown"].numpy()
+        down = env._feet_down
+        for i in range(2):
+            if bool(dones[i]):
+                continue
+            for f in range(2):
+                if down[i, f] and not prev_down[i, f]:  # touchdown: the swing's duration, counted in control steps
+                    assert air[i, f] == pytest.approx(prev_air[i, f] + dt)
+                    seen.append(air[i, f])
+                else:
+                    assert air[i, f] == 0.0
+                expect = 0.0 if down[i, f] else prev_air[i, f] + dt
+                assert env.feet_air_time[i, f] == pytest.approx(expect)
+    assert seen and min(seen) >= dt - 1e-12  # random actions lift and plant feet
+
+
+def test_air_time_reward_uses_each_skills_reference_swing(tmp_path):
+    ds = synthetic_dataset("bhl", tmp_path / "bhl.h5", features=("joint_pos", "joint_vel", "feet_pos_local", "feet_vel_local"))
+    from trainer.evaluate import reference_gait
+
+    tiny = ["env.num_envs=4", "ppo.num_steps_per_env=4", "policy.actor_hidden=[16]", "policy.critic_hidden=[16]",
+            "amp.hidden=[16]", "train.disc_batch_size=32", "train.disc_updates=1", "env.threads=1",
+            "amp.replay_capacity=200", "train.iterations=1"]
+    tr = Trainer(resolve("small_cpu", "bhl", tiny + ["train.w_air_time=1.0"]), tmp_path / "bhl.h5", "bhl", None)
+    gait = reference_gait(ds)
+    np.testing.assert_allclose(tr.air_target.numpy(), [gait[n]["swing_s"] for n in ds.skill_names], rtol=1e-6)
+    fixed = Trainer(resolve("small_cpu", "bhl", tiny + ["train.w_air_time=1.0", "train.air_time_target=0.4"]),
+                    tmp_path / "bhl.h5", "bhl", None)
+    assert fixed.air_target.tolist() == pytest.approx([0.4] * len(ds.skill_names))
+    stats = fixed.run()  # 4 steps from standing: any swing is shorter than 0.4 s, so every touchdown costs
+    assert stats[0].values["air_time_reward"] <= 0.0
+    off = Trainer(resolve("small_cpu", "bhl", tiny), tmp_path / "bhl.h5", "bhl", None)
+    assert off.air_target is None and off.run()[0].values["air_time_reward"] == 0.0
+    with pytest.raises(ConfigError, match=">= 0"):
+        resolve("small_cpu", "bhl", ["train.w_air_time=-1"])

@@ -105,6 +105,11 @@ class RunConfig:
     # torque ((N m)^2), nominal_pose (rad^2); all weights 0 = off (the paper's robots other than G1)
     reg_weights: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
     reg_scales: tuple[float, ...] = (0.05, 0.1, 1e-4, 1.0)
+    # feet air time (a task-reward extra against high-cadence shuffling, after legged_gym's feet_air_time):
+    # + w_air_time sum_feet (t_air - target) at every touchdown; target = air_time_target (s) or, with 0,
+    # each skill's mean reference swing duration (dataset foot contacts); 0 = off (the paper)
+    w_air_time: float = 0.0
+    air_time_target: float = 0.0
     # MT (reward = "mt"): r = sum_k w_k exp(-rho_k err_k^2), terms in trainer.env.TRACKING_TERMS order:
     # q_lower (rad^2), q_upper, qdot ((rad/s)^2), position (root xy, m^2), velocity (vs target, (m/s)^2),
     # orientation (rad^2), angular velocity ((rad/s)^2), torque ((N m)^2), contact_force (weight shares^2)
@@ -351,6 +356,8 @@ def validate(cfg: TrainConfig) -> None:
     if len(t.mt_weights) != 9 or len(t.mt_scales) != 9:
         raise ConfigError("train.mt_weights and train.mt_scales need 9 values (trainer.env.TRACKING_TERMS: q_lower, "
                           "q_upper, qdot, position, velocity, orientation, angular_velocity, torque, contact_force)")
+    if t.w_air_time < 0 or t.air_time_target < 0:
+        raise ConfigError("train.w_air_time and train.air_time_target must be >= 0")
     if len(t.reg_weights) != 4 or len(t.reg_scales) != 4:
         raise ConfigError("train.reg_weights and train.reg_scales need 4 values (trainer.env.REGULARIZATION_TERMS: "
                           "action_rate, angular_velocity, torque, nominal_pose)")

@@ -403,6 +403,8 @@ class LocomotionEnv:
         self.target_vel = xp.zeros((N, 2), dtype=f, device=dev)
         self.episode_step = xp.zeros(N, dtype=i64, device=dev)
         self.episode_return = xp.zeros(N, dtype=f, device=dev)
+        self.feet_air_time = xp.zeros((N, 2), dtype=f, device=dev)  # s since each foot (left, right) left the ground
+        self._feet_down = xp.ones((N, 2), dtype=xp.bool, device=dev)
         self.target = xp.tile(self.q_nominal, (N, 1))  # filtered PD target
         self.prev_action = xp.zeros((N, A), dtype=f, device=dev)
         self.delay = xp.zeros(N, dtype=i64, device=dev)  # physics steps
@@ -509,7 +511,14 @@ class LocomotionEnv:
         v_local_xy = xp.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], axis=1)
         task = xp.clip(1.0 - xp.linalg.vector_norm(self.target_vel - v_local_xy, axis=1), 0.0, None)
         sd = self._sensordata
-        feet_contact = xp.any(sd[:, self._sensor["contact_feet"]] > 0, axis=1)
+        foot_down = sd[:, self._sensor["contact_feet"]] > 0
+        feet_contact = xp.any(foot_down, axis=1)
+        # air time of each foot, and its value at the step the foot touches down (0 elsewhere)
+        self.feet_air_time = self.feet_air_time + self.control_dt
+        touchdown = foot_down & ~self._feet_down
+        air_at_touchdown = xp.where(touchdown, self.feet_air_time, xp.zeros_like(self.feet_air_time))
+        self.feet_air_time = xp.where(foot_down, xp.zeros_like(self.feet_air_time), self.feet_air_time)
+        self._feet_down = foot_down
         if cfg.task_reward_requires_contact:
             task = task * feet_contact
         tracking = None
@@ -535,6 +544,7 @@ class LocomotionEnv:
             "skill": self._tensor(self.skill, copy=True),
         }
         info["regularization"] = {k: self._to_torch(v) for k, v in self.regularization_errors(action_rate).items()}
+        info["air_time_at_touchdown"] = self._to_torch(air_at_touchdown)  # (N, 2) s; 0 without a touchdown
         if tracking is not None:
             info["tracking"] = {k: self._to_torch(v) for k, v in tracking.items()}
         if timeouts.any() or self.always_terminal_value_obs:
@@ -964,6 +974,8 @@ class LocomotionEnv:
         self.val_hist[ids] = val[:, None]
         self.episode_step[ids] = 0
         self.episode_return[ids] = 0.0
+        self.feet_air_time[ids] = 0.0
+        self._feet_down[ids] = True
         if self.dr is not None:
             lo, hi = self.dr.action_delay_s
             delay = xp.astype(xp.floor(rng.uniform(lo, hi, n) / self.robot.timestep + 1e-9), xp.int64)
@@ -1032,7 +1044,7 @@ class LocomotionEnv:
             "arrays": {k: copy(getattr(self, k)) for k in (
                 "skill", "target_vel", "episode_step", "episode_return", "target", "prev_action", "delay",
                 "_target_hist", "push_countdown", "pol_hist", "val_hist", "amp_hist", "_warn_count",
-                "reference_frame", "termination_counts", "ref_frame", "_ref_anchor")},
+                "reference_frame", "termination_counts", "ref_frame", "_ref_anchor", "feet_air_time", "_feet_down")},
             "model_fields": None if self.dr is None else {
                 k: copy(getattr(self, k)) for k in ("_mass", "_inertia", "_friction", "_frictionloss", "_armature")},
             "rng": self.rng.bit_generator.state,

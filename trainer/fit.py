@@ -195,6 +195,8 @@ class Trainer:
         self.task_rollout = torch.zeros(T, N, device=self.device)
         self.energy_rollout = torch.zeros(T, N, device=self.device)  # the energy term -w_e P / (m g)
         self.reg_rollout = torch.zeros(T, N, device=self.device)  # the regularisation extras (train.reg_weights)
+        self.air_rollout = torch.zeros(T, N, device=self.device)  # the feet air-time term (train.w_air_time)
+        self.air_target = self._air_time_targets() if t.w_air_time else None
         self.power_rollout = torch.zeros(T, N, device=self.device)  # P = sum |tau qdot| (W)
         self.tracking_rollout = torch.zeros(T, N, device=self.device)  # MT reward (train.reward = "mt")
         self.use_style = t.reward == "amp"
@@ -209,6 +211,25 @@ class Trainer:
         self.value_obs: torch.Tensor | None = None
 
     # ------------------------------------------------------------------ pieces
+    def _air_time_targets(self) -> torch.Tensor:
+        """Per skill id: the swing duration (s) the air-time term asks for: ``train.air_time_target``, or
+        (0) the skill's mean reference swing duration from the dataset's foot contacts."""
+        S = self.ds.num_skills
+        if self.cfg.train.air_time_target > 0:
+            return torch.full((S,), float(self.cfg.train.air_time_target), device=self.device)
+        from trainer.evaluate import reference_gait
+
+        if self.ds.foot_contact is None:
+            raise ConfigError("train.w_air_time with air_time_target = 0 takes the swing durations from the "
+                              "dataset's foot_contact, which this file lacks: pack it again", self.ds.path)
+        gait = reference_gait(self.ds)
+        swing = [gait[name]["swing_s"] for name in self.ds.skill_names]
+        bad = [n for n, v in zip(self.ds.skill_names, swing) if not math.isfinite(v)]
+        if bad:
+            raise ConfigError(f"skills {bad} have no complete swing phase in their clips: set train.air_time_target",
+                              self.ds.path)
+        return torch.tensor(swing, dtype=torch.float32, device=self.device)
+
     def _split(self, amp_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         feats = amp_obs[..., : self.hd]
         cond = amp_obs[..., self.hd:] if self.disc_conditioned else None
@@ -266,7 +287,14 @@ class Trainer:
             reg = (exp_terms_reward(info["regularization"], t_cfg.reg_weights, t_cfg.reg_scales, REGULARIZATION_TERMS)
                    if any(t_cfg.reg_weights) else torch.zeros_like(task))
             self.reg_rollout[t] = reg
-            ppo.process_env_step(step, base + t_cfg.alive_bonus + energy + reg, dones, timeouts, boot)
+            if self.air_target is not None:  # + w sum_feet (air time - target) at each touchdown
+                air = info["air_time_at_touchdown"]
+                target = self.air_target[info["skill"]].unsqueeze(-1)
+                reg_air = t_cfg.w_air_time * ((air - target) * (air > 0)).sum(-1)
+            else:
+                reg_air = torch.zeros_like(task)
+            self.air_rollout[t] = reg_air
+            ppo.process_env_step(step, base + t_cfg.alive_bonus + energy + reg + reg_air, dones, timeouts, boot)
             self.amp_rollout[t] = info["amp_obs"]
             self.task_rollout[t] = task
             self.energy_rollout[t] = energy
@@ -311,9 +339,11 @@ class Trainer:
             "style_reward": float(style.mean()),
             "energy_reward": float(self.energy_rollout.mean()),
             "regularization_reward": float(self.reg_rollout.mean()),
+            "air_time_reward": float(self.air_rollout.mean()),
             "power": float(self.power_rollout.mean()),
             "reward": float((self.tracking_rollout.mean() if t_cfg.reward == "mt" else t_cfg.w_task * self.task_rollout.mean())
                             + t_cfg.alive_bonus + self.energy_rollout.mean() + self.reg_rollout.mean()
+                            + self.air_rollout.mean()
                             + (t_cfg.w_style * style_used.mean() if self.use_style else 0.0)),
             **({"tracking_reward": float(self.tracking_rollout.mean())} if t_cfg.reward == "mt" else {}),
             "disc_acc_reference": disc.get("acc_reference", float("nan")),
