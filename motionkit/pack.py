@@ -408,17 +408,30 @@ def find_cycle(signal: np.ndarray | list[np.ndarray], min_frames: int, max_frame
         cols.append((g - g.mean(axis=0)) / math.sqrt(max(var, 1e-12) * 2.0 * g.shape[1]))
     z = np.concatenate(cols, axis=1) / math.sqrt(len(cols))
     sq = (z * z).sum(axis=1)
-    score = np.maximum(sq[:, None] + sq[None, :] - 2.0 * (z @ z.T), 0.0)  # [a, b]
-    length = np.arange(T)[None, :] - np.arange(T)[:, None]
     hi = T - 1 if max_frames <= 0 else min(int(max_frames), T - 1)
-    ok = (length >= min_frames) & (length <= hi)
-    best = float(score[ok].min())
-    near = ok & (score <= best + tolerance)
-    longest = int(length[near].max())
-    cand = near & (length == longest)
-    flat = int(np.argmin(np.where(cand, score, np.inf)))
-    a, b = divmod(flat, T)
-    return int(a), int(b), float(score[a, b])
+    # score[a, b] for a block of start frames at a time: memory O(block x T), not O(T^2), for long clips
+    block = max(1, min(T, 2_000_000 // T))
+
+    def rows(a0: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        a = np.arange(a0, min(T, a0 + block))
+        score = np.maximum(sq[a, None] + sq[None, :] - 2.0 * (z[a] @ z.T), 0.0)  # [a, b]
+        length = np.arange(T)[None, :] - a[:, None]
+        return a, score, (length >= min_frames) & (length <= hi)
+
+    best = min(float(sc[ok].min()) if ok.any() else np.inf for _, sc, ok in map(rows, range(0, T, block)))
+    pick = (-1, np.inf, -1, -1)  # (length, score, a, b): the longest within tolerance, then the lowest score
+    for a, score, ok in map(rows, range(0, T, block)):
+        near = ok & (score <= best + tolerance)
+        if not near.any():
+            continue
+        ia, ib = np.nonzero(near)
+        length = ib - a[ia]
+        top = length == length.max()
+        k = int(np.argmin(np.where(top, score[ia, ib], np.inf)))
+        cand = (int(length[k]), float(score[ia[k], ib[k]]), int(a[ia[k]]), int(ib[k]))
+        if cand[0] > pick[0] or (cand[0] == pick[0] and cand[1] < pick[1]):
+            pick = cand
+    return pick[2], pick[3], pick[1]
 
 
 def cycle_signal(clip: Any) -> list[np.ndarray]:

@@ -166,6 +166,14 @@ def test_find_cycle_finds_the_period(period, noise):
     assert k >= 2 and abs((b - a) - k * period) <= 1.0
 
 
+def test_find_cycle_on_a_long_clip_in_blocks():
+    # 6000 frames: the score matrix is computed a block of start frames at a time (not 6000 x 6000 at once);
+    # with at most 5 periods allowed the longest near-seamless segment is 5 periods, wherever it starts
+    period = 33.6
+    a, b, score = find_cycle(periodic(6000, period, noise=0.01), min_frames=20, max_frames=int(5.2 * period))
+    assert abs((b - a) - 5 * period) <= 1.0 and score < 0.05
+
+
 def test_find_cycle_refuses_short_series():
     with pytest.raises(ValueError, match="too few"):
         find_cycle(periodic(20, 27.0), min_frames=20)
