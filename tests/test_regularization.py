@@ -23,6 +23,9 @@ def test_errors_at_known_states():
 
     env = LocomotionEnv("bhl", EnvConfig(rsi_prob=0.0, threads=1), num_envs=3, seed=0)
     env.reset()
+    assert "regularization" not in env.step(torch.zeros(3, env.num_actions))[5]  # off unless asked for
+    env.reward_extras = True
+    env.reset()
     A = env.num_actions
     a = np.zeros((3, A))
     a[1, :] = 0.5   # a constant offset: the first step changes the action by 0.5 on every joint
@@ -79,6 +82,7 @@ def test_feet_air_time_counts_swing_and_reports_touchdowns():
     from trainer.config import EnvConfig
 
     env = LocomotionEnv("bhl", EnvConfig(rsi_prob=0.0, threads=1, random_heading=False), num_envs=2, seed=0)
+    env.reward_extras = True
     env.reset()
     dt = env.control_dt
     rng = np.random.default_rng(0)

@@ -33,33 +33,47 @@ def bhl_model():
     return spec, model
 
 
-def _renders(model, qpos, body):
+def _renders(model, qpos, body, **kw):
     try:
-        return render_frames(model, qpos, body, CameraSettings(width=160, height=120))
+        return render_frames(model, qpos, body, CameraSettings(width=160, height=120), **kw)
     except MotionkitError as e:  # no OpenGL context on this machine (no EGL/OSMesa library)
         pytest.skip(str(e))
 
 
-def test_render_frames_show_the_robot_and_follow_it(bhl_model):
+def _yawed(q: np.ndarray, yaw: float) -> np.ndarray:
+    from motionkit import rotations as R
+
+    out = q.copy()
+    out[3:7] = R.quat_mul(R.yaw_quat(np.array([yaw])), q[None, 3:7])[0]
+    return out
+
+
+def test_render_frames_follow_the_robot_in_profile(bhl_model):
     spec, model = bhl_model
     body = model.body(spec.root_body).id
     q0 = model.qpos0.copy()
     q0[2] = 0.8  # the root a little above its nominal height: stands in the air, fully in view
     moved = q0.copy()
-    moved[0] += 3.0  # 3 m forward: the tracking camera follows, the robot stays in the picture
-    bent = q0.copy()
-    jadr = model.jnt_qposadr[1:]  # first hinge joints after the free root
-    bent[jadr[:4]] += 0.6
-    imgs = _renders(model, np.stack([q0, moved, bent]), body)
-    assert [im.shape for im in imgs] == [(120, 160, 3)] * 3
+    moved[0] += 3.0
+    states = np.stack([q0, moved, _yawed(q0, np.pi / 2), _yawed(q0, 2.0)])
+    imgs = _renders(model, states, body)
+    assert [im.shape for im in imgs] == [(120, 160, 3)] * 4
     assert all(im.dtype == np.uint8 and im.std() > 10 for im in imgs)  # not a blank frame
-    centre = (slice(30, 90), slice(50, 110))
-    # the robot (dark grey) is in the middle of every frame, followed by the camera
-    for im in imgs:
-        patch = im[centre].astype(float)
-        assert (patch.max(axis=2) - patch.min(axis=2) < 12).mean() > 0.05, "no grey robot pixels in the centre"
-    diff_bent = np.abs(imgs[0][centre].astype(int) - imgs[2][centre].astype(int)).mean()
-    assert diff_bent > 1.0, "bending the joints must change the picture"
+    # silhouettes from the geom-id rendering: the camera tracks the root and looks at its side whatever the
+    # heading, so moving 3 m or turning leaves the robot's silhouette where and what it was
+    robot = model.geom_bodyid != 0
+    masks = [(s >= 0) & robot[np.clip(s, 0, None)] for s in _renders(model, states, body, segmentation=True)]
+    assert masks[0].sum() > 0.01 * masks[0].size
+    ys, xs = np.nonzero(masks[0])
+    assert abs(xs.mean() - 80) < 16 and abs(ys.mean() - 60) < 30  # centred horizontally, in the frame
+    for m in masks[1:]:
+        assert (m & masks[0]).sum() / (m | masks[0]).sum() > 0.98
+    # a different pose is a different silhouette
+    bent = q0.copy()
+    bent[model.jnt_qposadr[1:5]] += 0.6
+    (bent_seg,) = _renders(model, bent[None], body, segmentation=True)
+    bent_mask = (bent_seg >= 0) & robot[np.clip(bent_seg, 0, None)]
+    assert (bent_mask & masks[0]).sum() / (bent_mask | masks[0]).sum() < 0.98
 
 
 def test_rollout_png_contact_sheet(run, tmp_path, capsys):  # noqa: F811
@@ -112,3 +126,11 @@ def test_plot_bad_logs(tmp_path, capsys):
     with pytest.raises(MotionkitError, match="line 4: not JSON"):
         read_log(bad)
     assert not (tmp_path / "x.png").exists()
+
+
+def test_curve_smoothing_is_a_trailing_nan_skipping_mean():
+    from trainer.plots import _smooth
+
+    y = np.array([1.0, np.nan, 3.0, 4.0, np.nan, np.nan, np.nan, 8.0])
+    np.testing.assert_allclose(_smooth(y, 3), [1.0, 1.0, 2.0, 3.5, 3.5, 4.0, np.nan, 8.0], equal_nan=True)
+    np.testing.assert_array_equal(_smooth(y, 1), y)

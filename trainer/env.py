@@ -414,6 +414,9 @@ class LocomotionEnv:
         self.val_hist = xp.zeros((N, H, vf), dtype=f, device=dev)
         self.amp_hist = xp.zeros((N, self.amp_history, self.feature_spec.dim), dtype=f, device=dev)
         self.always_terminal_value_obs = False  # info["terminal_value_obs"] only when some env timed out
+        # info["regularization"] and info["air_time_at_touchdown"] (inputs of the optional reward extras,
+        # train.reg_weights / train.w_air_time) only when asked for: the Trainer sets it when they are on
+        self.reward_extras = False
         self.reference_frame = xp.full(N, -1, dtype=i64, device=dev)  # dataset frame of the last RSI reset, -1: nominal
         self.termination_counts = xp.zeros(3, dtype=i64, device=dev)  # height, tilt, contact (cumulative)
         self._rows = xp.arange(N, device=dev)
@@ -489,7 +492,7 @@ class LocomotionEnv:
         raw_target = self.q_nominal + cfg.action_scale * a
         alpha = cfg.action_filter_alpha
         self.target = xp.clip(alpha * raw_target + (1.0 - alpha) * self.target, self.ctrl_lo, self.ctrl_hi)
-        action_rate = ((a - self.prev_action) ** 2).sum(1)
+        action_rate = ((a - self.prev_action) ** 2).sum(1) if self.reward_extras else None
         self.prev_action = a
 
         if self.dr is not None:
@@ -543,8 +546,9 @@ class LocomotionEnv:
             "feet_contact": self._tensor(feet_contact),
             "skill": self._tensor(self.skill, copy=True),
         }
-        info["regularization"] = {k: self._to_torch(v) for k, v in self.regularization_errors(action_rate).items()}
-        info["air_time_at_touchdown"] = self._to_torch(air_at_touchdown)  # (N, 2) s; 0 without a touchdown
+        if self.reward_extras:
+            info["regularization"] = {k: self._to_torch(v) for k, v in self.regularization_errors(action_rate).items()}
+            info["air_time_at_touchdown"] = self._to_torch(air_at_touchdown)  # (N, 2) s; 0 without a touchdown
         if tracking is not None:
             info["tracking"] = {k: self._to_torch(v) for k, v in tracking.items()}
         if timeouts.any() or self.always_terminal_value_obs:

@@ -184,6 +184,7 @@ class Trainer:
             domain_rand=cfg.domain_rand, seed=seed + 3, device=self.device, backend=cfg.env.backend,
         )
         env = self.env
+        env.reward_extras = any(t.reg_weights) or t.w_air_time > 0
         self.hd = ds.history * ds.feature_dim
         self.actor_critic = ActorCritic(env.obs_dim, env.value_obs_dim, env.num_actions, cfg.policy)
         self.ppo = PPO(self.actor_critic, env.num_envs, cfg.ppo, self.device, parallel=self.parallel)

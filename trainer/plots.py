@@ -55,13 +55,16 @@ def _series(rows: list[dict], key: str) -> np.ndarray:
 
 
 def _smooth(y: np.ndarray, n: int) -> np.ndarray:
+    """Trailing mean over ``n`` values, NaNs skipped (NaN where a window has no finite value)."""
     if n <= 1 or len(y) < 2:
         return y
-    out = np.empty_like(y)
-    for i in range(len(y)):  # trailing nan-aware mean; logs are thousands of rows, fine
-        w = y[max(0, i - n + 1):i + 1]
-        out[i] = np.nanmean(w) if np.isfinite(w).any() else np.nan
-    return out
+    ok = np.isfinite(y)
+    csum = np.concatenate([[0.0], np.cumsum(np.where(ok, y, 0.0))])
+    ccount = np.concatenate([[0], np.cumsum(ok)])
+    lo = np.maximum(np.arange(1, len(y) + 1) - n, 0)
+    total, count = csum[1:] - csum[lo], ccount[1:] - ccount[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
 def plot_runs(runs: Sequence[str | Path], out: str | Path, *, labels: Sequence[str] | None = None,

@@ -52,8 +52,12 @@ def _check_gl_backend() -> None:
 
 
 def render_frames(model: mujoco.MjModel, qpos: np.ndarray, body: int,
-                  cam: CameraSettings = CameraSettings()) -> list[np.ndarray]:
-    """Render every row of ``qpos`` ``(T, nq)`` as an ``(height, width, 3)`` uint8 image tracking ``body``."""
+                  cam: CameraSettings = CameraSettings(), *, segmentation: bool = False) -> list[np.ndarray]:
+    """Render every row of ``qpos`` ``(T, nq)`` as an ``(height, width, 3)`` uint8 image tracking ``body``.
+
+    ``segmentation``: instead, ``(height, width)`` int arrays of the geom id seen at each pixel (-1: none),
+    e.g. to take a robot's silhouette.
+    """
     qpos = np.asarray(qpos, dtype=float)
     if qpos.ndim != 2 or qpos.shape[1] != model.nq:
         raise ValueError(f"qpos must be (T, {model.nq}), got {qpos.shape}")
@@ -70,6 +74,8 @@ def render_frames(model: mujoco.MjModel, qpos: np.ndarray, body: int,
     camera.type = mujoco.mjtCamera.mjCAMERA_FREE
     camera.elevation = cam.elevation
     images: list[np.ndarray] = []
+    if segmentation:
+        renderer.enable_segmentation_rendering()
     try:
         scale = None
         for q in qpos:
@@ -84,7 +90,10 @@ def render_frames(model: mujoco.MjModel, qpos: np.ndarray, body: int,
             camera.azimuth = float(np.degrees(np.arctan2(x_axis[1], x_axis[0]))) + cam.azimuth
             camera.lookat[:] = (p[0], p[1], 0.55 * scale)
             renderer.update_scene(data, camera)
-            images.append(renderer.render().copy())
+            frame = renderer.render()
+            if segmentation:  # (H, W, 2): object id and type
+                frame = np.where(frame[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), frame[..., 0], -1)
+            images.append(frame.copy())
     finally:
         renderer.close()
     return images
