@@ -163,6 +163,7 @@ def _source_path(recorded: str) -> Path:
 
 
 def cmd_view(args: argparse.Namespace) -> int:
+    from motionkit.paths import tool_command
     from motionkit.viz import ViewItem, spawn_viewer, write_rrd
 
     t0 = time.perf_counter()
@@ -191,5 +192,5 @@ def cmd_view(args: argparse.Namespace) -> int:
     write_rrd(items, out, force=args.force, spacing=args.spacing, skeleton_offset=args.skeleton_offset)
     frames = sum(i.clip.num_frames for i in items)
     print(f"wrote {out} ({len(items)} clips, {frames} frames, {time.perf_counter() - t0:.2f} s); "
-          f"open it with: rerun {out}")
+          f"open it with: {tool_command('rerun')} {out}")
     return 0

@@ -83,8 +83,10 @@ def main() -> None:
              ["eval", str(run), "--dataset", str(dataset), "--episodes", "2", "--steps", "300",
               "--out", str(run / "eval"), "--force"])
 
+    from motionkit.paths import tool_command
+
     print(f"\ndemo: clips in {out}/<robot>/, reports in {reports}/ "
-          f"(quality.json, plots/, demo.rrd: open with `rerun {reports / 'demo.rrd'}`); "
+          f"(quality.json, plots/, demo.rrd: open with `{tool_command('rerun')} {reports / 'demo.rrd'}`); "
           f"training run in {run}/ (latest.pt, log.jsonl, tb/, curves.png, rollout.rrd, rollout.png, eval/)")
 
 

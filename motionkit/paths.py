@@ -26,3 +26,26 @@ def processed_dir() -> Path:
 
 def skeletons_dir() -> Path:
     return Path(__file__).resolve().parent / "skeletons"
+
+
+def tool_command(name: str) -> str:
+    """How to call the console script ``name`` (``rerun``, ``trainer``) from the user's shell.
+
+    The bare name when the shell finds this environment's script on PATH (an
+    activated venv), else its path in this interpreter's ``bin/`` (e.g.
+    ``.venv/bin/rerun``, relative to the working directory when inside it), so
+    a printed hint works in a fresh shell too.
+    """
+    import shutil
+    import sys
+
+    here = Path(sys.executable).parent / name
+    found = shutil.which(name)
+    if found is not None and (not here.exists() or Path(found).resolve() == here.resolve()):
+        return name
+    if not here.exists():
+        return name
+    try:
+        return str(here.relative_to(Path.cwd()))
+    except ValueError:
+        return str(here)
