@@ -30,6 +30,20 @@ _TARGET_KEYS = {
 }
 
 
+# MuJoCo integrators a robot.toml may name in [sim] integrator. The default is implicitfast: the PD
+# servos' damping (bias -kd qdot) is integrated implicitly, which keeps light joints stable where
+# explicit Euler needs kd dt / M < ~2 (BHL's ankle roll has 15.5 at 1/180 s; docs/robot_toml.md).
+INTEGRATORS = ("euler", "implicitfast", "implicit", "rk4")
+DEFAULT_INTEGRATOR = "implicitfast"
+
+
+def _integrator(sim: dict[str, Any], toml_path: Path) -> str:
+    value = sim.get("integrator", DEFAULT_INTEGRATOR)
+    if value not in INTEGRATORS:
+        raise ConfigError(f"[sim] integrator must be one of {', '.join(INTEGRATORS)}, not {value!r}", toml_path)
+    return str(value)
+
+
 @dataclass(frozen=True)
 class IKTarget:
     """One retargeting target: a robot frame that follows a human keypoint or frame.
@@ -130,6 +144,7 @@ class RobotSpec:
     termination: dict[str, Any]
     timestep: float
     substeps: int
+    integrator: str  # MuJoCo integrator of every simulation (robot.toml [sim] integrator; see INTEGRATORS)
     scale: ScaleRule
     ik: IKSettings | None
     velocity_limit: dict[str, float] = field(default_factory=lambda: {"*": 20.0})
@@ -249,6 +264,7 @@ class RobotSpec:
             termination=dict(raw.get("termination", {})),
             timestep=float(sim.get("timestep", 0.005)),
             substeps=int(sim.get("substeps", 6)),
+            integrator=_integrator(sim, toml_path),
             scale=scale,
             ik=ik,
             velocity_limit=dict(raw.get("limits", {}).get("velocity", {"*": 20.0})),

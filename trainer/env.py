@@ -109,8 +109,12 @@ TRACKING_TERMS = ("q_lower", "q_upper", "qdot", "position", "velocity", "orienta
 # --------------------------------------------------------------------------- model
 
 
-def build_model(robot: RobotSpec) -> tuple[mujoco.MjModel, dict[str, Any]]:
+def build_model(robot: RobotSpec, fixed_base: bool = False) -> tuple[mujoco.MjModel, dict[str, Any]]:
     """The robot's scene with PD servos from robot.toml and ground contact sensors.
+
+    ``fixed_base`` removes the root's free joint (the root body stays where the MJCF puts it, welded to
+    the world) and the scene's keyframes: the servo-joint dynamics alone, for checks such as
+    tests/test_physics_stability.py.
 
     Returns ``(model, info)``; ``info`` has the sensor addresses
     (``contact_all``, ``contact_allowed``, ``contact_feet``: contact counts; ``contact_force_feet``: net
@@ -119,6 +123,13 @@ def build_model(robot: RobotSpec) -> tuple[mujoco.MjModel, dict[str, Any]]:
     """
     spec = mujoco.MjSpec.from_file(str(robot.scene_file))
     spec.option.timestep = robot.timestep
+    spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{robot.integrator.upper()}")
+    if fixed_base:
+        free = [j for j in spec.body(robot.root_body).joints if j.type == mujoco.mjtJoint.mjJNT_FREE]
+        for j in free:
+            spec.delete(j)
+        for k in list(spec.keys):
+            spec.delete(k)
     world = "world"
     allowed = list(robot.termination.get("ground_contact_allowed", []))
     feet = [robot.feet["left"].body, robot.feet["right"].body]

@@ -572,6 +572,7 @@ ground_contact_allowed = ["left_toe_roll_link", "right_toe_roll_link"]
 [sim]
 timestep = {1.0 / TIMESTEP_DEN!r}
 substeps = {SUBSTEPS}
+integrator = "implicitfast"       # PD damping integrated implicitly (explicit Euler is unstable at light joints)
 '''
     if keep:
         text += "\n" + keep
