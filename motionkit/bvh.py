@@ -34,6 +34,12 @@ Y_UP_TO_Z_UP = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 #: Plausible standing body height range (m) used by :func:`check_body_height`.
 BODY_HEIGHT_RANGE = (1.0, 2.5)
+# Physical plausibility of the MOTION section (BVHError naming file:line beyond these):
+FRAME_TIME_RANGE = (1e-4, 1.0)  # s: 10 kHz .. 1 Hz capture rates
+MAX_DURATION_S = 3600.0  # one clip is at most an hour of motion
+MAX_POSITION_M = 1000.0  # |position channel| x unit: a capture volume, not a planet
+MAX_ROTATION_DEG = 36000.0  # |rotation channel|: 100 turns (unwrapped angles grow, 1e30 has lost all precision)
+MAX_JOINT_SPEED = 50.0  # m/s of any joint between frames (a pitcher's hand ~40 m/s; glitches teleport)
 
 _CHANNELS = {f"{a}{k}".lower(): f"{a}{k}" for a in "XYZ" for k in ("position", "rotation")}
 _FRAMES_RE = re.compile(r"^\s*frames\s*:\s*(.*?)\s*$", re.IGNORECASE)
@@ -319,7 +325,7 @@ def _parse_end_site(lex: _Lexer, h: _Hierarchy, parent: int) -> None:
 # --------------------------------------------------------------------------- motion section
 
 
-def _parse_motion(lines: list[str], start: int, h: _Hierarchy, path: Path) -> tuple[np.ndarray, float, int]:
+def _parse_motion(lines: list[str], start: int, h: _Hierarchy, path: Path) -> tuple[np.ndarray, float, int, list[int]]:
     """Returns ``(frames (T, C), frame_time, frames_line)``."""
     i = start
     n = len(lines)
@@ -355,6 +361,13 @@ def _parse_motion(lines: list[str], start: int, h: _Hierarchy, path: Path) -> tu
         raise BVHError(f"invalid frame time {m.group(1)!r} after 'Frame Time:'", path, i + 1) from None
     if not np.isfinite(frame_time) or frame_time <= 0:
         raise BVHError(f"frame time must be positive and finite, found {m.group(1)}", path, i + 1)
+    lo, hi = FRAME_TIME_RANGE
+    if not lo <= frame_time <= hi:
+        raise BVHError(f"implausible frame time {m.group(1)} s ({1 / frame_time:.3g} Hz); expected {lo:g} to {hi:g} s "
+                       f"({1 / hi:g} Hz to {1 / lo:g} Hz)", path, i + 1)
+    if num_frames * frame_time > MAX_DURATION_S:
+        raise BVHError(f"implausible duration {num_frames} frames x {frame_time:g} s = {num_frames * frame_time:.0f} s "
+                       f"(more than {MAX_DURATION_S:g} s)", path, i + 1)
 
     data_start = i + 1
     linenos = [j + 1 for j in range(data_start, n) if lines[j].strip()]
@@ -391,7 +404,16 @@ def _parse_motion(lines: list[str], start: int, h: _Hierarchy, path: Path) -> tu
         raise BVHError(
             f"non-finite value {values[r, c]} in frame {r + 1} ({joint} {chan})", path, linenos[r]
         )
-    return values, frame_time, frames_line
+    rot_cols = np.array([ch.lower().endswith("rotation") for chans in h.channels for ch in chans])
+    if rot_cols.any():
+        big = np.abs(values[:, rot_cols]) > MAX_ROTATION_DEG
+        if big.any():
+            r, k = np.argwhere(big)[0]
+            c = int(np.flatnonzero(rot_cols)[k])
+            joint, chan = _column_name(h, c)
+            raise BVHError(f"implausible rotation {values[r, c]:g} degrees in frame {r + 1} ({joint} {chan}; "
+                           f"more than {MAX_ROTATION_DEG:g})", path, linenos[r])
+    return values, frame_time, frames_line, linenos
 
 
 def _diagnose_frames(texts: list[str], linenos: list[int], num_channels: int, path: Path) -> None:
@@ -533,13 +555,19 @@ def read_bvh_joint_names(path: str | Path) -> list[str]:
     return _parse_hierarchy(_read_lines(path), path).names
 
 
-def read_bvh(path: str | Path, scale: float = 0.01, up: str = "y", check_height: bool = True) -> Motion:
+def read_bvh(path: str | Path, scale: float = 0.01, up: str = "y", check_height: bool = True,
+             check_motion: bool = True) -> Motion:
     """Read a BVH file into a :class:`Motion` (metres, world Z up).
 
     ``scale``: metres per file unit (inch 0.0254, cm 0.01, m 1). ``up``: the file's
     up axis, ``"y"`` (converted) or ``"z"`` (kept). ``check_height``: reject clips
     whose body height is implausible (see :func:`check_body_height`), which
-    catches a wrong unit.
+    catches a wrong unit. Always refused, naming file:line: a frame time outside
+    :data:`FRAME_TIME_RANGE`, more than :data:`MAX_DURATION_S` of motion, rotation
+    channels beyond :data:`MAX_ROTATION_DEG`, positions and offsets beyond
+    :data:`MAX_POSITION_M` in metres (the map's unit applied); with
+    ``check_motion`` (default) also any joint moving faster than
+    :data:`MAX_JOINT_SPEED` between two frames (hand-made FK fixtures turn it off).
     """
     path = Path(path)
     if up not in ("y", "z"):
@@ -548,10 +576,11 @@ def read_bvh(path: str | Path, scale: float = 0.01, up: str = "y", check_height:
         raise ValueError(f"scale must be a positive number of metres per unit, got {scale!r}")
     lines = _read_lines(path)
     h = _parse_hierarchy(lines, path)
-    frames, frame_time, _ = _parse_motion(lines, h.motion_index, h, path)
+    frames, frame_time, _, linenos = _parse_motion(lines, h.motion_index, h, path)
 
     parents = np.array(h.parents, dtype=int)
     offsets = np.array(h.offsets, dtype=float)
+    _check_positions(h, frames, scale, linenos, path)
     pos, rot = forward_kinematics(parents, offsets, h.channels, frames, up=up)
     pos *= scale
     offsets = offsets * scale
@@ -572,8 +601,41 @@ def read_bvh(path: str | Path, scale: float = 0.01, up: str = "y", check_height:
         up=up,
     )
     if check_height:
-        check_body_height(motion)
+        check_body_height(motion)  # first: a wrong unit is the likelier cause of huge speeds too
+    if check_motion:
+        _check_joint_speeds(h, pos, frame_time, linenos, path)
     return motion
+
+
+def _check_positions(h: _Hierarchy, values: np.ndarray, scale: float, linenos: list[int], path: Path) -> None:
+    """Position channels in metres (file unit x ``scale``) within :data:`MAX_POSITION_M`, and offsets too."""
+    cols = np.array([ch.lower().endswith("position") for chans in h.channels for ch in chans])
+    off = np.abs(np.asarray(h.offsets, dtype=float)) * scale
+    if off.size and off.max() > MAX_POSITION_M:
+        j = int(np.argmax(off.max(axis=1)))
+        raise BVHError(f"implausible OFFSET of {h.names[j]}: {off[j].max():.3g} m with the map's unit "
+                       f"({scale:g} m/unit; more than {MAX_POSITION_M:g} m)", path)
+    if not cols.any():
+        return
+    big = np.abs(values[:, cols]) * scale > MAX_POSITION_M
+    if big.any():
+        r, k = np.argwhere(big)[0]
+        c = int(np.flatnonzero(cols)[k])
+        joint, chan = _column_name(h, c)
+        raise BVHError(f"implausible position {values[r, c]:g} ({values[r, c] * scale:.3g} m at {scale:g} m/unit) in "
+                       f"frame {r + 1} ({joint} {chan}; more than {MAX_POSITION_M:g} m)", path, linenos[r])
+
+
+def _check_joint_speeds(h: _Hierarchy, pos: np.ndarray, frame_time: float, linenos: list[int], path: Path) -> None:
+    """No joint moves faster than :data:`MAX_JOINT_SPEED` between two frames (a glitch or a wrong value)."""
+    if pos.shape[0] < 2:
+        return
+    speed = np.linalg.norm(np.diff(pos, axis=0), axis=-1) / frame_time  # (T-1, J) m/s
+    if not np.isfinite(speed).all() or speed.max() > MAX_JOINT_SPEED:
+        bad = ~np.isfinite(speed) | (speed > MAX_JOINT_SPEED)
+        r, j = np.argwhere(bad)[0]
+        raise BVHError(f"implausible jump of joint {h.names[j]} between frames {r + 1} and {r + 2}: "
+                       f"{speed[r, j]:.3g} m/s (more than {MAX_JOINT_SPEED:g} m/s)", path, linenos[r + 1])
 
 
 def body_height(motion: Motion) -> float:

@@ -73,9 +73,18 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     skipped = [r for r in results if r.status == "skipped"]
     if skipped:
         out.print(f"{len(skipped)} outputs exist and were skipped (use --force to redo them)")
+    redone = [r for r in results if r.status == "ok" and r.error]
+    for r in redone:
+        out.print(f"{r.job.out}: {r.error}", highlight=False, soft_wrap=True)
     failed = [r for r in results if r.status == "failed"]
     for r in failed:
         print(f"motionkit: error: {r.error}", file=sys.stderr)
+    full = [r for r in results if r.status == "disk full"]
+    if full:  # the last line: what filled up, and what is left to do
+        untried = sum(r.status == "not tried" for r in results)
+        print(f"motionkit: error: {full[0].error}; {len(ok)} clips written, {untried + len(full)} not written "
+              "(rerun to resume)", file=sys.stderr)
+        return 2
     return 1 if failed else 0
 
 
@@ -115,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def run_command(args: argparse.Namespace, prog: str) -> int:
     """Run ``args.func(args)`` with the project's error convention: a MotionkitError is one
-    line on stderr and exit 2; an interrupt exits 130 (outputs are atomic, finished ones kept)."""
+    line on stderr and exit 2; an interrupt exits 130 (outputs are atomic, finished ones kept);
+    a full disk is one line naming the file and exit 2."""
     try:
         return int(args.func(args) or 0)
     except MotionkitError as e:
@@ -124,6 +134,14 @@ def run_command(args: argparse.Namespace, prog: str) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted; finished outputs are kept, rerun to resume", file=sys.stderr)
         return 130
+    except (OSError, RuntimeError) as e:  # a write that bypassed motionkit.fileio, on a full disk
+        from motionkit.fileio import is_disk_full
+
+        if not is_disk_full(e):
+            raise
+        where = f"{e.filename}: " if isinstance(e, OSError) and e.filename else ""
+        print(f"{prog}: error: {where}no space left on device", file=sys.stderr)
+        return 2
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -18,7 +18,7 @@ import numpy as np
 
 from motionkit import __version__
 from motionkit.errors import SchemaError
-from motionkit.fileio import atomic_output, open_checked_h5
+from motionkit.fileio import corrupt_file_errors, h5_output, open_checked_h5
 
 SCHEMA = "motionkit.clip"
 SCHEMA_VERSION = 2
@@ -125,39 +125,38 @@ def write_clip(clip: RobotClip, path: str | Path, force: bool = False) -> Path:
     """Write ``clip`` atomically to ``path`` (HDF5). Refuses to overwrite without ``force``."""
     path = Path(path)
     clip.check(path)
-    with atomic_output(path, force=force) as tmp:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["schema"] = SCHEMA
-            f.attrs["schema_version"] = SCHEMA_VERSION
-            f.attrs["robot"] = clip.robot
-            f.attrs["clip"] = clip.clip
-            f.attrs["joint_names"] = json.dumps(list(clip.joint_names))
-            f.attrs["target_names"] = json.dumps(list(clip.target_names))
-            f.attrs["fps"] = float(clip.fps)
-            f.attrs["source_path"] = clip.source_path
-            f.attrs["source_sha256"] = clip.source_sha256
-            f.attrs["source_frames"] = json.dumps(list(clip.source_frames))
-            f.attrs["model_sha256"] = clip.model_sha256
-            f.attrs["skeleton"] = clip.skeleton
-            f.attrs["solver"] = clip.solver
-            f.attrs["solver_settings"] = json.dumps(clip.solver_settings, sort_keys=True)
-            f.attrs["skill"] = clip.skill
-            f.attrs["motionkit_version"] = clip.motionkit_version
-            for name, (_, unit) in DATASETS.items():
-                arr = np.asarray(getattr(clip, name))
-                ds = f.create_dataset(name, data=arr if arr.dtype == bool else arr.astype(np.float64))
-                ds.attrs["unit"] = unit
+    with h5_output(path, force=force) as f:
+        f.attrs["schema"] = SCHEMA
+        f.attrs["schema_version"] = SCHEMA_VERSION
+        f.attrs["robot"] = clip.robot
+        f.attrs["clip"] = clip.clip
+        f.attrs["joint_names"] = json.dumps(list(clip.joint_names))
+        f.attrs["target_names"] = json.dumps(list(clip.target_names))
+        f.attrs["fps"] = float(clip.fps)
+        f.attrs["source_path"] = clip.source_path
+        f.attrs["source_sha256"] = clip.source_sha256
+        f.attrs["source_frames"] = json.dumps(list(clip.source_frames))
+        f.attrs["model_sha256"] = clip.model_sha256
+        f.attrs["skeleton"] = clip.skeleton
+        f.attrs["solver"] = clip.solver
+        f.attrs["solver_settings"] = json.dumps(clip.solver_settings, sort_keys=True)
+        f.attrs["skill"] = clip.skill
+        f.attrs["motionkit_version"] = clip.motionkit_version
+        for name, (_, unit) in DATASETS.items():
+            arr = np.asarray(getattr(clip, name))
+            # fletcher32: HDF5 verifies every chunk's checksum on read, so flipped bits are an error
+            ds = f.create_dataset(name, data=arr if arr.dtype == bool else arr.astype(np.float64),
+                                  fletcher32=True)
+            ds.attrs["unit"] = unit
     return path
 
 
 def read_clip(path: str | Path) -> RobotClip:
     """Read and check a clip file. Errors name the file and what is wrong."""
     path = Path(path)
-    with open_checked_h5(path, SCHEMA, SCHEMA_VERSION, ATTRS, DATASETS, "clip") as f:
-        try:
-            arrays = {name: f[name][()] for name in DATASETS}
-        except OSError as e:
-            raise SchemaError(f"corrupt dataset ({str(e).splitlines()[0]})", path) from None
+    with open_checked_h5(path, SCHEMA, SCHEMA_VERSION, ATTRS, DATASETS, "clip") as f, \
+            corrupt_file_errors(path, "clip"):
+        arrays = {name: f[name][()] for name in DATASETS}
         clip = RobotClip(
             robot=str(f.attrs["robot"]),
             clip=str(f.attrs["clip"]),

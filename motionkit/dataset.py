@@ -27,7 +27,7 @@ import numpy as np
 from motionkit import __version__
 from motionkit.errors import SchemaError
 from motionkit.features import FeatureLayout
-from motionkit.fileio import atomic_output, open_checked_h5
+from motionkit.fileio import corrupt_file_errors, h5_output, open_checked_h5
 
 SCHEMA = "motionkit.amp_dataset"
 SCHEMA_VERSION = 1
@@ -225,51 +225,51 @@ def write_dataset(ds: AmpDataset, path: str | Path, force: bool = False) -> Path
     """Write ``ds`` atomically to ``path``. Refuses to overwrite without ``force``."""
     path = Path(path)
     ds.check(path)
-    with atomic_output(path, force=force) as tmp:
-        with h5py.File(tmp, "w") as f:
-            a = f.attrs
-            a["schema"] = SCHEMA
-            a["schema_version"] = SCHEMA_VERSION
-            a["name"] = ds.name
-            a["description"] = ds.description
-            a["robot"] = ds.robot
-            a["fps"] = float(ds.fps)
-            a["history"] = int(ds.history)
-            a["feature_dim"] = int(ds.feature_dim)
-            a["obs_dim"] = int(ds.obs_dim)
-            a["num_skills"] = int(ds.num_skills)
-            a["one_hot"] = bool(ds.one_hot)
-            a["skill_names"] = json.dumps(list(ds.skill_names))
-            a["skills"] = json.dumps(ds.skills)
-            a["feature_layout"] = ds.layout.to_json()
-            a["joints"] = json.dumps(list(ds.joints))
-            a["feet_bodies"] = json.dumps(list(ds.feet_bodies))
-            a["hand_bodies"] = json.dumps(list(ds.hand_bodies))
-            a["model_joints"] = json.dumps(ds.model_joints)
-            a["noise"] = json.dumps(ds.noise, sort_keys=True)
-            a["excluded"] = json.dumps(ds.excluded)
-            a["spec_text"] = ds.spec_text
-            a["spec_path"] = ds.spec_path
-            a["quality"] = json.dumps(ds.quality, sort_keys=True)
-            a["motionkit_version"] = ds.motionkit_version
-            if ds.cycles:
-                a["cycles"] = json.dumps(ds.cycles, sort_keys=True)
-            for name, (_, kind, unit) in {**DATASETS, **OPTIONAL_DATASETS}.items():
-                arr = getattr(ds, name)
-                if arr is None:
-                    continue
-                if kind == "S":
-                    data = _str_array(list(arr))
-                elif kind == "i":
-                    data = np.asarray(arr, dtype=np.int64)
-                elif kind == "b":
-                    data = np.asarray(arr, dtype=bool)
-                elif name == "windows":
-                    data = np.asarray(arr, dtype=np.float32)
-                else:
-                    data = np.asarray(arr, dtype=np.float64)
-                d = f.create_dataset(name, data=data)
-                d.attrs["unit"] = unit
+    with h5_output(path, force=force) as f:
+        a = f.attrs
+        a["schema"] = SCHEMA
+        a["schema_version"] = SCHEMA_VERSION
+        a["name"] = ds.name
+        a["description"] = ds.description
+        a["robot"] = ds.robot
+        a["fps"] = float(ds.fps)
+        a["history"] = int(ds.history)
+        a["feature_dim"] = int(ds.feature_dim)
+        a["obs_dim"] = int(ds.obs_dim)
+        a["num_skills"] = int(ds.num_skills)
+        a["one_hot"] = bool(ds.one_hot)
+        a["skill_names"] = json.dumps(list(ds.skill_names))
+        a["skills"] = json.dumps(ds.skills)
+        a["feature_layout"] = ds.layout.to_json()
+        a["joints"] = json.dumps(list(ds.joints))
+        a["feet_bodies"] = json.dumps(list(ds.feet_bodies))
+        a["hand_bodies"] = json.dumps(list(ds.hand_bodies))
+        a["model_joints"] = json.dumps(ds.model_joints)
+        a["noise"] = json.dumps(ds.noise, sort_keys=True)
+        a["excluded"] = json.dumps(ds.excluded)
+        a["spec_text"] = ds.spec_text
+        a["spec_path"] = ds.spec_path
+        a["quality"] = json.dumps(ds.quality, sort_keys=True)
+        a["motionkit_version"] = ds.motionkit_version
+        if ds.cycles:
+            a["cycles"] = json.dumps(ds.cycles, sort_keys=True)
+        for name, (_, kind, unit) in {**DATASETS, **OPTIONAL_DATASETS}.items():
+            arr = getattr(ds, name)
+            if arr is None:
+                continue
+            if kind == "S":
+                data = _str_array(list(arr))
+            elif kind == "i":
+                data = np.asarray(arr, dtype=np.int64)
+            elif kind == "b":
+                data = np.asarray(arr, dtype=bool)
+            elif name == "windows":
+                data = np.asarray(arr, dtype=np.float32)
+            else:
+                data = np.asarray(arr, dtype=np.float64)
+            # fletcher32 (numeric data): HDF5 verifies every chunk's checksum on read; flipped bits are an error
+            d = f.create_dataset(name, data=data, fletcher32=kind != "S" and data.size > 0)
+            d.attrs["unit"] = unit
     return path
 
 
@@ -292,7 +292,8 @@ def read_dataset(path: str | Path) -> AmpDataset:
     """Read and check a dataset file; every problem is one :class:`SchemaError` line naming the file."""
     path = Path(path)
     hint = {"motionkit.clip": " (a robot clip; pack clips into a dataset with `motionkit pack`)"}
-    with open_checked_h5(path, SCHEMA, SCHEMA_VERSION, ATTRS, DATASETS, "AMP dataset", hint) as f:
+    with open_checked_h5(path, SCHEMA, SCHEMA_VERSION, ATTRS, DATASETS, "AMP dataset", hint) as f, \
+            corrupt_file_errors(path, "AMP dataset"):
         arrays: dict[str, Any] = {}
         try:
             for name, (_, kind, _) in DATASETS.items():
@@ -339,6 +340,15 @@ def read_dataset(path: str | Path) -> AmpDataset:
     ds.windows = np.ascontiguousarray(ds.windows, dtype=np.float32)
     ds.check(path)
     return ds
+
+
+def dataset_robot(path: str | Path) -> str:
+    """The robot a dataset file records (its ``robot`` attribute), after the schema checks of
+    :func:`read_dataset`'s header; one SchemaError line for a bad file."""
+    path = Path(path)
+    with open_checked_h5(path, SCHEMA, SCHEMA_VERSION, ("robot",), (), "AMP dataset") as f, \
+            corrupt_file_errors(path, "AMP dataset"):
+        return _attr_str(f, "robot")
 
 
 def is_dataset_file(path: str | Path) -> bool:

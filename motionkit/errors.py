@@ -34,3 +34,11 @@ class SchemaError(MotionkitError):
 
 class ConfigError(MotionkitError):
     """A bad robot.toml, skeleton map, manifest or dataset spec."""
+
+
+class DiskFullError(MotionkitError):
+    """The output's filesystem is full (or over quota); nothing partial is left under the output's name."""
+
+
+class OutputExistsError(MotionkitError):
+    """The output file exists (and ``--force`` was not given), or appeared while this process wrote it."""

@@ -7,27 +7,114 @@ and an existing file is never replaced unless ``force`` is given.
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
+import io
 import os
+import re
+import socket
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from motionkit.errors import MotionkitError
+from motionkit.errors import DiskFullError, MotionkitError, OutputExistsError
+
+if TYPE_CHECKING:
+    import h5py
+
+_DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """True for the "no space left" failures of plain writes (OSError ENOSPC/EDQUOT) and of the C++
+    writers that report them as text (HDF5's ``errno = 28``, torch's zip writer)."""
+    if isinstance(exc, OSError) and exc.errno in _DISK_FULL:
+        return True
+    text = str(exc)
+    return "No space left on device" in text or "Disk quota exceeded" in text or "errno = 28" in text
+
+
+def disk_full_error(path: str | Path) -> DiskFullError:
+    """The one-line error for a full filesystem under ``path``."""
+    return DiskFullError("no space left on device (nothing was written under this name; free space and "
+                         "rerun)", path)
+
+
+TMP_SUFFIX = ".tmp"
+_STALE_UNTAGGED_S = 24 * 3600.0  # temp files of older versions (no writer tag): removed after a day
+
+
+def _writer_tag() -> str:
+    """``<host>-<pid>`` of this process, in every temporary file's name, so that a later writer can
+    tell a dead writer's leftovers (same host, no such process) from a live one's."""
+    host = re.sub(r"[^A-Za-z0-9]+", "", socket.gethostname())[:32] or "host"
+    return f"{host}-{os.getpid()}"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, another user's
+        return True
+    return True
+
+
+def clean_stale_temps(directory: str | Path) -> list[Path]:
+    """Remove the temporary files of writers that died in ``directory`` (kill -9, power loss); returns them.
+
+    A temporary file is ``.<name>.<host>-<pid>.<random>.tmp``; it is stale when
+    ``host`` is this machine and no process ``pid`` runs. Another host's files
+    (a shared filesystem) are left alone; untagged ones (older motionkit
+    versions) only after a day. A live writer's file is never touched.
+    """
+    directory = Path(directory)
+    here = _writer_tag().rsplit("-", 1)[0]
+    removed = []
+    try:
+        entries = list(os.scandir(directory))
+    except OSError:
+        return removed
+    now = time.time()
+    for e in entries:
+        if not (e.name.startswith(".") and e.name.endswith(TMP_SUFFIX)) or not e.is_file(follow_symlinks=False):
+            continue
+        m = _TAGGED.match(e.name)
+        if m is not None:
+            stale = m["host"] == here and not _pid_alive(int(m["pid"]))
+        else:
+            try:
+                stale = now - e.stat(follow_symlinks=False).st_mtime > _STALE_UNTAGGED_S
+            except OSError:
+                continue
+        if stale:
+            with contextlib.suppress(OSError):
+                os.unlink(e.path)
+                removed.append(Path(e.path))
+    return removed
+
+
+_TAGGED = re.compile(r"^\..+\.(?P<host>[A-Za-z0-9]+)-(?P<pid>\d+)\.[^.]+\.tmp$")
 
 
 @contextlib.contextmanager
 def atomic_output(path: str | Path, force: bool = False) -> Iterator[Path]:
     """Yield a temporary path to write; on success it is renamed to ``path``.
 
-    Raises :class:`MotionkitError` if ``path`` exists and ``force`` is false.
+    Raises :class:`OutputExistsError` if ``path`` exists and ``force`` is false, also when
+    another process creates it while this one writes (the final rename never replaces it);
+    :class:`DiskFullError` when the filesystem is full.
     On any exception the temporary file is removed and ``path`` is untouched.
     """
     path = Path(path)
     if path.exists() and not force:
-        raise MotionkitError("output exists; use --force to overwrite", path)
+        raise OutputExistsError("output exists; use --force to overwrite", path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    clean_stale_temps(path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{_writer_tag()}.", suffix=TMP_SUFFIX, dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -38,11 +125,60 @@ def atomic_output(path: str | Path, force: bool = False) -> Iterator[Path]:
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp_path, 0o666 & ~umask)
-        os.replace(tmp_path, path)
-    except BaseException:
+        if force:
+            os.replace(tmp_path, path)
+        else:
+            _rename_no_clobber(tmp_path, path)
+    except BaseException as e:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
+        if is_disk_full(e):
+            raise disk_full_error(path) from None
         raise
+
+
+def _rename_no_clobber(tmp: Path, path: Path) -> None:
+    """Move ``tmp`` to ``path`` unless ``path`` exists by now (another process may have written it
+    since the check): a hard link fails atomically on an existing name. Filesystems without hard
+    links fall back to a checked rename."""
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        raise OutputExistsError("output exists; use --force to overwrite", path) from None
+    except OSError as e:
+        if e.errno not in (errno.EPERM, errno.EXDEV, errno.ENOTSUP, errno.EMLINK) or path.exists():
+            raise
+        os.replace(tmp, path)
+        return
+    tmp.unlink()
+
+
+def write_bytes_atomic(path: str | Path, data: bytes | memoryview, force: bool = False) -> Path:
+    """Write ``data`` to ``path`` atomically (plain writes: a full disk is a clean DiskFullError)."""
+    path = Path(path)
+    with atomic_output(path, force=force) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
+    return path
+
+
+@contextlib.contextmanager
+def h5_output(path: str | Path, force: bool = False) -> Iterator[h5py.File]:
+    """An HDF5 file for writing, built in memory and written to ``path`` atomically on success.
+
+    HDF5 writes lazily and, on a full disk, fails while closing (or crashes in
+    h5py's finalisers); building the file image in memory leaves only one plain
+    write to the disk, whose failure is a clean :class:`DiskFullError`.
+    """
+    import h5py
+
+    path = Path(path)
+    if path.exists() and not force:
+        raise OutputExistsError("output exists; use --force to overwrite", path)
+    buf = io.BytesIO()
+    with h5py.File(buf, "w") as f:
+        yield f
+    write_bytes_atomic(path, buf.getbuffer(), force=force)
 
 
 def sha256_file(path: str | Path) -> str:
@@ -71,26 +207,55 @@ def open_checked_h5(path: str | Path, schema: str, version: int, attrs, datasets
         raise SchemaError(f"{kind} file not found", path)
     try:
         f = h5py.File(path, "r")
-    except OSError as e:
-        raise SchemaError(f"not a readable HDF5 file ({e.__class__.__name__}: {str(e).splitlines()[0]})",
+    except Exception as e:  # noqa: BLE001 - OSError mostly; damaged superblocks raise others too
+        raise SchemaError(f"not a readable HDF5 file ({e.__class__.__name__}: {(str(e).splitlines() or [''])[0]})",
                           path) from None
     try:
-        found = f.attrs.get("schema")
-        if isinstance(found, bytes):
-            found = found.decode(errors="replace")
-        if found != schema:
-            extra = (hint or {}).get(found, "")
-            raise SchemaError(f"not a motionkit {kind} (schema attribute is {found!r}){extra}", path)
-        got = int(f.attrs.get("schema_version", -1))
-        if got != version:
-            raise SchemaError(f"{kind} schema version {got} is not supported (expected {version})", path)
-        missing = [a for a in attrs if a not in f.attrs]
-        if missing:
-            raise SchemaError(f"missing attributes {missing}", path)
-        missing = [d for d in datasets if d not in f]
-        if missing:
-            raise SchemaError(f"missing datasets {missing}", path)
+        with corrupt_file_errors(path, kind):
+            _check_h5_header(f, path, schema, version, attrs, datasets, kind, hint)
     except BaseException:
         f.close()
         raise
     return f
+
+
+def _check_h5_header(f, path: Path, schema: str, version: int, attrs, datasets, kind: str, hint: dict | None) -> None:
+    """The schema, version and required names of an open file (see :func:`open_checked_h5`)."""
+    from motionkit.errors import SchemaError
+
+    found = f.attrs.get("schema")
+    if isinstance(found, bytes):
+        found = found.decode(errors="replace")
+    if found != schema:
+        extra = (hint or {}).get(found, "")
+        raise SchemaError(f"not a motionkit {kind} (schema attribute is {found!r}){extra}", path)
+    got = int(f.attrs.get("schema_version", -1))
+    if got != version:
+        raise SchemaError(f"{kind} schema version {got} is not supported (expected {version})", path)
+    missing = [a for a in attrs if a not in f.attrs]
+    if missing:
+        raise SchemaError(f"missing attributes {missing}", path)
+    missing = [d for d in datasets if d not in f]
+    if missing:
+        raise SchemaError(f"missing datasets {missing}", path)
+
+
+@contextlib.contextmanager
+def corrupt_file_errors(path: str | Path, kind: str) -> Iterator[None]:
+    """Turn any failure while decoding a motionkit HDF5 file into one :class:`SchemaError` line.
+
+    Bit flips can hit HDF5 metadata, attributes or data (a Fletcher-32
+    checksum mismatch is an ``OSError``); h5py and json then raise assorted
+    exceptions (OSError, KeyError, ValueError, TypeError, UnicodeDecodeError,
+    RuntimeError...). A user-facing error passes through unchanged.
+    """
+    from motionkit.errors import SchemaError
+
+    try:
+        yield
+    except MotionkitError:
+        raise
+    except Exception as e:  # noqa: BLE001 - whatever a damaged file makes h5py or json raise
+        first = str(e).splitlines()[0][:160] if str(e) else ""
+        why = "checksum mismatch" if "fletcher32" in first.lower() or "checksum" in first.lower() else "unreadable"
+        raise SchemaError(f"corrupt {kind} file: {why} ({e.__class__.__name__}: {first})", path) from None

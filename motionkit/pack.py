@@ -31,7 +31,7 @@ import mujoco
 import numpy as np
 
 from motionkit import __version__, paths
-from motionkit.errors import ConfigError, MotionkitError
+from motionkit.errors import ConfigError, MotionkitError, SchemaError
 from motionkit.features import (
     FEATURES, PAPER_FEATURES, PAPER_HISTORY, FeatureSpec, amp_observation, compute_features, state_from_clip,
 )
@@ -565,6 +565,9 @@ def build_dataset(
             f = cdir / f"{name}.h5"
             say(f"reading {f}")
             clip = read_clip(f)
+            if clip.clip != name:  # e.g. another clip's file copied over this name: it would pack under a wrong skill
+                raise SchemaError(f"the file holds clip '{clip.clip}', not '{name}' that the spec uses it as (copied or "
+                                  f"renamed? retarget '{name}' again)", f)
             if clip.robot != robot.name:
                 raise ConfigError(f"clip {f} is of robot {clip.robot}, but the spec's robot is {robot.name}", where)
             if abs(clip.fps - spec.fps) > 1e-6:
@@ -584,6 +587,10 @@ def build_dataset(
                 continue
             say(f"checking {name}")
             rep = evaluate_clip(clip, robot, thr, path=f)
+            if not rep.checks.get("consistency", True):  # a damaged or edited file, not a quality failure
+                why = next((x for x in rep.reasons if "recomputed from qpos" in x), "stored arrays disagree with qpos")
+                raise SchemaError(f"inconsistent clip file ({why}); not packed, not even with --include-failed "
+                                  "(retarget it again)", f)
             if not rep.passed:
                 entry = {"clip": name, "skill": r.name, "file": str(f), "reasons": list(rep.reasons)}
                 if exclude:

@@ -119,6 +119,7 @@ def write(tmp_path: Path, lines: list[str] | str, name: str = "synth.bvh", newli
 
 def read_synth(path: Path, **kw) -> Motion:
     kw.setdefault("check_height", False)
+    kw.setdefault("check_motion", False)  # hand-made frames jump far between frames (FK checks, not a motion)
     return read_bvh(path, **kw)
 
 
@@ -201,7 +202,7 @@ def test_parse_speed_10k_frames(tmp_path):
     body = "\n".join((frames * 38)[:10_000])
     p = write(tmp_path, f"{header}MOTION\nFrames: 10000\nFrame Time: 0.008333\n{body}\n", "big.bvh")
     t0 = time.perf_counter()
-    m = read_bvh(p, scale=0.0254)
+    m = read_bvh(p, scale=0.0254, check_motion=False)  # the repeats jump back to the start: a glitch by design
     elapsed = time.perf_counter() - t0
     assert m.num_frames == 10_000
     assert elapsed < 1.0, f"10k-frame parse took {elapsed:.2f} s"

@@ -1,6 +1,6 @@
 """The ``trainer`` command line.
 
-    trainer fit DATASET.h5 --robot ROBOT [--config FILE|NAME] [--set section.key=value ...]
+    trainer fit DATASET.h5 [--robot ROBOT] [--config FILE|NAME] [--set section.key=value ...]
                 [--envs N] [--iterations N] [--device cpu|cuda] [--backend mujoco|warp] [--seed S]
                 [--out runs/NAME] [--resume] [--force]
     trainer rollout RUN_OR_CHECKPOINT DATASET.h5 [--envs N] [--steps N] [--stochastic] [--rrd FILE]
@@ -11,7 +11,7 @@
     trainer plot RUN [RUN ...] --out FILE.png [--label NAME ...] [--smooth N] [--force]
 
 Exit status: 0 done; 2 a user error (bad dataset, config, arguments), one line
-on stderr; 3 training stopped on non-finite physics or losses (the last good
+on stderr; 3 training stopped on non-finite physics or losses or a diverged update (the last good
 checkpoint is kept); 130 interrupted (the last checkpoint is kept).
 """
 
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -50,6 +51,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
     from trainer.fit import resume_config
 
     console = Console(highlight=False, soft_wrap=True)
+    console.quiet = os.environ.get("RANK", "0") != "0"  # under torchrun only rank 0 prints
     overrides = list(args.set or [])
     if args.envs is not None:
         overrides.append(f"env.num_envs={args.envs}")
@@ -63,19 +65,29 @@ def cmd_fit(args: argparse.Namespace) -> int:
         overrides.append(f"train.seed={args.seed}")
 
     dataset = Path(args.dataset)
+    if args.robot is None:
+        from motionkit.dataset import dataset_robot
+
+        args.robot = dataset_robot(dataset)
+        console.print(f"robot [cyan]{args.robot}[/] (recorded in the dataset; --robot to check it against another)")
     out = Path(args.out) if args.out else Path("runs") / f"{dataset.stem}_{args.robot}"
     ck = None
     if args.resume:
         if args.config is not None:
             raise MotionkitError("--resume continues with the run's stored config; drop --config "
                                  "(use --set train.iterations=N to extend the run)")
-        ck = checkpoint.load(out)
+        ck = checkpoint.load_resume(out)
         cfg = resume_config(ck["config"], overrides)
     else:
         if checkpoint.latest(out) is not None and not args.force:
             raise MotionkitError("a run with checkpoints exists here; use --resume to continue it, --force to start "
                                  "over, or another --out", out)
-        cfg = resolve(args.config or "paper", args.robot, overrides)
+        config = args.config
+        if config is None:
+            config, extra, why = default_config(overrides)
+            overrides = extra + overrides
+            console.print(f"[bold]no --config given[/]: {why}")
+        cfg = resolve(config, args.robot, overrides)
 
     # under torchrun: join the process group (nccl on cuda:LOCAL_RANK, gloo on the CPU); one process: no-op
     parallel = distributed.init(cfg.train.device)
@@ -83,6 +95,32 @@ def cmd_fit(args: argparse.Namespace) -> int:
         return _fit(args, cfg, ck, dataset, out, console, parallel)
     finally:
         distributed.shutdown(parallel)
+
+
+# a first `trainer fit DATASET` without --config on a machine without CUDA: minutes, not the paper's GPU job
+CPU_DEFAULT_CONFIG = "small_cpu"
+CPU_DEFAULT_WALL_S = 300.0
+
+
+def default_config(overrides: list[str]) -> tuple[str, list[str], str]:
+    """The configuration ``trainer fit`` uses without ``--config``: ``(name, extra overrides, why)``.
+
+    With a CUDA device: ``paper`` (4096 envs, 1024-1024-512 networks). Without
+    one: ``small_cpu`` (64 envs, 256-256), stopped with a checkpoint after
+    :data:`CPU_DEFAULT_WALL_S` seconds unless the user set ``train.max_wall_s``
+    or ``train.iterations`` (``--iterations``) themselves.
+    """
+    import torch
+
+    if torch.cuda.is_available():
+        return "paper", [], "a CUDA device is present: the paper's settings (--config paper)"
+    capped = not any(o.split("=", 1)[0].strip() in ("train.max_wall_s", "train.iterations") for o in overrides)
+    extra = [f"train.max_wall_s={CPU_DEFAULT_WALL_S:g}"] if capped else []
+    why = (f"no CUDA device: --config {CPU_DEFAULT_CONFIG} (64 envs, 256-256 networks; the paper's 4096-env job is "
+           f"--config paper)" + (f", stopping after {CPU_DEFAULT_WALL_S / 60:g} min with a checkpoint "
+                                 f"(--resume continues; --iterations N or --set train.max_wall_s=S to change)"
+                                 if capped else ""))
+    return CPU_DEFAULT_CONFIG, extra, why
 
 
 def _fit(args: argparse.Namespace, cfg: TrainConfig, ck: dict | None, dataset: Path, out: Path, console: Console,
@@ -98,8 +136,15 @@ def _fit(args: argparse.Namespace, cfg: TrainConfig, ck: dict | None, dataset: P
     from trainer.fit import Trainer, TrainingError
 
     console.quiet = not parallel.is_main
-    if ck is None and args.force and out.exists() and parallel.is_main:
-        for p in [out / "log.jsonl", out / checkpoint.LATEST, *(out / "checkpoints").glob("ckpt_*.pt")]:
+    if ck is None and out.exists() and parallel.is_main:
+        # a fresh start (--force, or a dead run that wrote no checkpoint): nothing of an earlier run's
+        # log, events or checkpoints may carry over into this one's
+        stale = [p for p in [out / "log.jsonl", *checkpoint.run_files(out)] if p.exists()]
+        stale += sorted((out / "tb").glob("events.out.tfevents.*")) if (out / "tb").is_dir() else []
+        if stale and not args.force:
+            console.print(f"[yellow]starting over in {out}: removing log.jsonl and events of an earlier run that "
+                          "wrote no checkpoint[/]")
+        for p in stale:
             p.unlink(missing_ok=True)
     trainer = Trainer(cfg, dataset, args.robot, out, log=lambda m: console.print(f"[yellow]{m}[/]"),
                       parallel=parallel)
@@ -185,9 +230,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     f = sub.add_parser("fit", help="train a policy on a packed AMP dataset")
     f.add_argument("dataset", help="packed AMP dataset (.h5, from `motionkit pack`)")
-    f.add_argument("--robot", required=True, help="robot name (robots/<name>/robot.toml)")
+    f.add_argument("--robot", default=None,
+                   help="robot name (robots/<name>/robot.toml; default: the robot the dataset records)")
     f.add_argument("--config", default=None,
-                   help="config file or name in trainer/configs (default: paper; e.g. small_cpu)")
+                   help="config file or name in trainer/configs (default: paper with a CUDA device, else small_cpu "
+                        f"stopped after {CPU_DEFAULT_WALL_S / 60:g} min)")
     f.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                    help="override a config value (TOML syntax), repeatable")
     f.add_argument("--envs", type=int, default=None, help="number of environments (env.num_envs)")
@@ -197,7 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="physics backend (env.backend): mujoco = MuJoCo C on the host, warp = MuJoCo Warp on --device")
     f.add_argument("--seed", type=int, default=None, help="random seed (train.seed)")
     f.add_argument("--out", default=None, help="run directory (default runs/<dataset>_<robot>)")
-    f.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
+    f.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint "
+                                                          "(RUN/resume.pt)")
     f.add_argument("--force", action="store_true", help="start over in an --out that has checkpoints")
     f.set_defaults(func=cmd_fit)
     r = sub.add_parser("rollout", help="run a checkpoint's policy and summarise episodes, velocity and rewards")

@@ -21,6 +21,7 @@ configuration is stored in every checkpoint and in ``RUN/config.toml``.
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -375,3 +376,58 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError("ppo.num_steps_per_env must be >= 1")
     if (cfg.ppo.num_steps_per_env * e.num_envs) < cfg.ppo.num_mini_batches:
         raise ConfigError("ppo.num_mini_batches exceeds the rollout size (num_envs * num_steps_per_env)")
+    _validate_numbers(cfg)
+
+
+def _validate_numbers(cfg: TrainConfig) -> None:
+    """Ranges of the optimisation settings, and no NaN anywhere; each problem one ConfigError line."""
+    for s in SECTIONS:
+        for f in dataclasses.fields(getattr(cfg, s)):
+            v = getattr(getattr(cfg, s), f.name)
+            vals = v if isinstance(v, tuple) else (v,)
+            if any(isinstance(x, float) and math.isnan(x) for x in vals):
+                raise ConfigError(f"{s}.{f.name} is nan")
+    p, a, t = cfg.ppo, cfg.amp, cfg.train
+
+    def need(ok: bool, text: str) -> None:
+        if not ok:
+            raise ConfigError(text)
+
+    def positive(name: str, v: float) -> None:
+        need(math.isfinite(v) and v > 0, f"{name} must be a finite number > 0, not {v!r}")
+
+    need(p.num_mini_batches >= 1 and p.num_learning_epochs >= 1,
+         f"ppo.num_mini_batches and ppo.num_learning_epochs must be >= 1 (got {p.num_mini_batches}, "
+         f"{p.num_learning_epochs})")
+    need(p.schedule in ("adaptive", "fixed"), f"ppo.schedule must be adaptive or fixed, not '{p.schedule}'")
+    for name in ("learning_rate", "lr_min", "lr_max", "desired_kl", "clip_param"):
+        positive(f"ppo.{name}", getattr(p, name))
+    need(p.lr_min <= p.lr_max, f"ppo.lr_min ({p.lr_min:g}) must be <= ppo.lr_max ({p.lr_max:g})")
+    need(0.0 < p.gamma <= 1.0, f"ppo.gamma (discount) must be in (0, 1], not {p.gamma!r}")
+    need(0.0 <= p.lam <= 1.0, f"ppo.lam (GAE lambda) must be in [0, 1], not {p.lam!r}")
+    for name in ("value_loss_coef", "entropy_coef"):
+        v = getattr(p, name)
+        need(math.isfinite(v) and v >= 0, f"ppo.{name} must be a finite number >= 0, not {v!r}")
+    if p.max_grad_norm is not None:
+        positive("ppo.max_grad_norm", p.max_grad_norm)
+    positive("amp.learning_rate", a.learning_rate)
+    need(all(0.0 <= b < 1.0 for b in a.betas) and len(a.betas) == 2, f"amp.betas must be two numbers in [0, 1), "
+                                                                      f"not {list(a.betas)}")
+    for name in ("grad_penalty_weight", "logit_reg_weight", "weight_decay", "mismatch_weight"):
+        v = getattr(a, name)
+        need(math.isfinite(v) and v >= 0, f"amp.{name} must be a finite number >= 0, not {v!r}")
+    if a.max_grad_norm is not None:
+        positive("amp.max_grad_norm", a.max_grad_norm)
+    need(a.replay_capacity >= 1, "amp.replay_capacity must be >= 1")
+    need(all(h >= 1 for h in (*cfg.policy.actor_hidden, *cfg.policy.critic_hidden, *a.hidden)),
+         "hidden layer sizes (policy.actor_hidden, policy.critic_hidden, amp.hidden) must be >= 1")
+    positive("policy.init_noise_std", cfg.policy.init_noise_std)
+    for name in ("w_style", "w_task"):
+        v = getattr(t, name)
+        need(math.isfinite(v) and v >= 0, f"train.{name} must be a finite number >= 0, not {v!r}")
+    need(t.disc_updates >= 0 and t.torch_threads >= 1 and t.keep_checkpoints >= 1 and t.log_every >= 1,
+         "train.disc_updates >= 0, train.torch_threads, train.keep_checkpoints and train.log_every >= 1 needed")
+    need(t.max_wall_s >= 0, "train.max_wall_s must be >= 0 (0 = no limit)")
+    need(cfg.env.episode_length_s > 0 and math.isfinite(cfg.env.episode_length_s),
+         "env.episode_length_s must be a finite number > 0")
+    positive("env.action_scale", cfg.env.action_scale)

@@ -22,8 +22,9 @@ one-hot anywhere (SS-Walk).
 
 Run directory ``RUN/``: ``config.toml`` (resolved), ``log.jsonl`` (one JSON
 object per iteration), TensorBoard events under ``tb/`` (tensorboardX; view with
-``tensorboard --logdir RUN/tb``), ``latest.pt`` and ``checkpoints/ckpt_<iteration>.pt``.
-``--resume`` continues from ``latest.pt`` with the stored configuration; with
+``tensorboard --logdir RUN/tb``), ``resume.pt`` (the whole training state, replay
+buffer included) and the policy-sized ``checkpoints/ckpt_<iteration>.pt`` and ``latest.pt``.
+``--resume`` continues from ``resume.pt`` with the stored configuration; with
 the same build and thread count the result equals the uninterrupted run's
 (every RNG, the simulation state, the replay buffer and the optimisers are
 checkpointed). A non-finite physics state or loss stops the run with an error
@@ -54,6 +55,7 @@ import torch
 
 from motionkit.dataset import AmpDataset, AmpLoader, read_dataset
 from motionkit.errors import ConfigError, MotionkitError, SchemaError
+from motionkit.fileio import atomic_output
 from motionkit.features import FeatureSpec
 from motionkit.robot import RobotSpec
 from trainer import checkpoint, distributed
@@ -72,8 +74,14 @@ RESUMABLE_CHANGES = {
 }
 
 
+# |statistic| beyond which an iteration counts as diverged, like a NaN (the run stops, the last good checkpoint
+# stays): a PPO update's KL(old || new) is ~ppo.desired_kl (0.01) and a clipped surrogate with normalised
+# advantages is O(1); a KL of 100 nats or these losses mean the update left the policy-gradient regime
+DIVERGED = {"kl": 100.0, "policy_loss": 1e3, "value_loss": 1e8, "disc_loss": 1e6}
+
+
 class TrainingError(MotionkitError):
-    """Training stopped: non-finite physics or losses. ``iteration`` is where it happened."""
+    """Training stopped: non-finite physics or losses, or a diverged update. ``iteration`` is where it happened."""
 
     def __init__(self, message: str, iteration: int, checkpoint_path: Path | None):
         kept = f"; last good checkpoint: {checkpoint_path}" if checkpoint_path else "; no checkpoint written yet"
@@ -390,6 +398,11 @@ class Trainer:
             bad = self._non_finite_parameters()
         if bad:
             raise TrainingError(f"non-finite {', '.join(bad)}", self.iteration, self.last_checkpoint)
+        absurd = [f"{k} {values[k]:.3g} > {limit:g}" for k, limit in DIVERGED.items()
+                  if k in values and abs(values[k]) > limit and (k != "disc_loss" or self.use_style)]
+        if absurd:
+            raise TrainingError(f"training diverged ({', '.join(absurd)}; lower ppo.learning_rate or use "
+                                f"ppo.schedule = \"adaptive\")", self.iteration, self.last_checkpoint)
 
     def _non_finite_parameters(self) -> list[str]:
         bad = []
@@ -454,11 +467,12 @@ class Trainer:
         self.ppo.load_state_dict(ck["ppo"])
         self.amp.load_state_dict(ck["amp"])
         rb, r = self.amp.replay_buffer, ck["replay"]
-        n = int(r["size"])
-        rb.features[:n] = r["features"].to(rb.device)
-        if rb.condition is not None and r["condition"] is not None:
-            rb.condition[:n] = r["condition"].to(rb.device)
-        rb.ptr, rb.size = int(r["ptr"]), n
+        if r is not None:  # None in the policy-sized files (checkpoints/, latest.pt); resume.pt has it
+            n = int(r["size"])
+            rb.features[:n] = r["features"].to(rb.device)
+            if rb.condition is not None and r["condition"] is not None:
+                rb.condition[:n] = r["condition"].to(rb.device)
+            rb.ptr, rb.size = int(r["ptr"]), n
         if not self.parallel.is_main:
             self._reseed(distributed.resume_seed(self.cfg.train.seed, self.parallel.rank, self.iteration))
             return
@@ -502,7 +516,9 @@ class Trainer:
         if self.out_dir is None:
             return
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        (self.out_dir / "config.toml").write_text(self.cfg.to_toml())
+        self._truncate_log()  # a fresh start keeps no line of a dead run's log; a resumed one none after its checkpoint
+        with atomic_output(self.out_dir / "config.toml", force=True) as tmp:
+            tmp.write_text(self.cfg.to_toml())
         from tensorboardX import SummaryWriter  # writes TensorBoard event files without TensorBoard itself
 
         # purge_step: a resumed run drops events logged after its checkpoint's iteration
@@ -533,8 +549,17 @@ class Trainer:
         p = self.out_dir / "log.jsonl"
         if not p.is_file():
             return
-        keep = [ln for ln in p.read_text().splitlines() if ln.strip() and json.loads(ln)["iteration"] < self.iteration]
-        p.write_text("".join(ln + "\n" for ln in keep))
+        lines = p.read_text().splitlines()
+        keep = []
+        for ln in lines:
+            try:
+                if ln.strip() and int(json.loads(ln)["iteration"]) < self.iteration:
+                    keep.append(ln)
+            except (ValueError, KeyError, TypeError):  # a line cut by a kill mid-write
+                continue
+        if keep != lines:
+            with atomic_output(p, force=True) as tmp:
+                tmp.write_text("".join(ln + "\n" for ln in keep))
 
     # ------------------------------------------------------------------ loop
     def run(self, on_iteration: Callable[[IterationStats], None] | None = None) -> list[IterationStats]:

@@ -1,9 +1,12 @@
 """Batch retargeting: walk inputs, plan (clip, robot) jobs, run them with progress.
 
 Outputs go to ``OUT/<robot>/<clip>.h5`` via an atomic rename. An existing
-output is skipped (so an interrupted run resumes where it stopped) unless
-``force`` is set. A failing clip is reported on one line and does not stop the
-others; the caller exits non-zero if any failed.
+readable output is skipped (so an interrupted run resumes where it stopped)
+unless ``force`` is set; an unreadable one (truncated, damaged) is redone. An
+output that another process (a concurrent retarget into the same ``OUT``)
+writes while this one works on it is a skip too. A failing clip is reported on
+one line and does not stop the others; a full disk stops the run (the rest
+are "not tried"); the caller exits non-zero if any failed.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ class Job:
 @dataclass
 class JobResult:
     job: Job
-    status: str  # "ok" | "skipped" | "failed"
+    status: str  # "ok" | "skipped" | "failed" | "disk full" (the run stops) | "not tried" (after a full disk)
     frames: int = 0
     seconds: float = 0.0
     fps: float = 0.0
@@ -97,19 +100,29 @@ def plan(
 def run_job(job: Job, solver: str, fps: float, force: bool, options: dict | None = None, validate: bool = False,
             progress=None) -> JobResult:
     """Retarget one job and write its clip. Never raises for bad input: returns a failed result."""
-    from motionkit.clip import write_clip
+    from motionkit.clip import read_clip, write_clip
+    from motionkit.errors import DiskFullError, OutputExistsError, SchemaError
     from motionkit.retarget.pipeline import retarget_clip
     from motionkit.robot import RobotSpec
 
     if job.out.exists() and not force:
-        return JobResult(job, "skipped")
+        try:  # an output cut short (kill, full disk, copy) or damaged is redone, a good one kept
+            read_clip(job.out)
+            return JobResult(job, "skipped")
+        except SchemaError as e:
+            force, redone = True, f"redone: the existing output was unreadable ({e.message})"
+    else:
+        redone = ""
     try:
         spec = RobotSpec.load(job.robot)
         clip, stats = retarget_clip(
             job.bvh, spec, solver=solver, fps=fps, skeleton=job.skeleton, frames=job.frames,
             clip_name=job.clip, skill=job.skill, progress=progress, solver_options=options,
         )
-        write_clip(clip, job.out, force=force)
+        try:
+            write_clip(clip, job.out, force=force)
+        except OutputExistsError:  # another process (a concurrent retarget) wrote it meanwhile: its output stands
+            return JobResult(job, "skipped", error="written meanwhile by another process")
         quality = ""
         if validate:
             from motionkit.quality import evaluate_clip
@@ -117,6 +130,8 @@ def run_job(job: Job, solver: str, fps: float, force: bool, options: dict | None
             report = evaluate_clip(clip, spec)
             failed = [name for name, ok in report.checks.items() if not ok]
             quality = "pass" if report.passed else "FAIL: " + ", ".join(failed)
+    except DiskFullError as e:
+        return JobResult(job, "disk full", error=str(e))
     except MotionkitError as e:
         msg = str(e)
         if e.path is None:
@@ -125,7 +140,7 @@ def run_job(job: Job, solver: str, fps: float, force: bool, options: dict | None
     return JobResult(
         job, "ok", frames=stats.frames, seconds=stats.seconds, fps=stats.fps,
         worst_residual=stats.worst_residual, worst_penetration=stats.worst_penetration,
-        worst_constraint=stats.worst_constraint, quality=quality,
+        worst_constraint=stats.worst_constraint, quality=quality, error=redone,
     )
 
 
@@ -154,6 +169,8 @@ def run(jobs: list[Job], solver: str = "mink", fps: float = 30.0, force: bool = 
                 bar.update(task, description=f"{job.robot}/{job.clip}")
                 results.append(_worker((job, solver, fps, force, options, validate)))
                 bar.advance(task)
+                if results[-1].status == "disk full":  # every further clip would fail the same way
+                    break
         else:
             ctx = mp.get_context("spawn")
             with ctx.Pool(workers) as pool:
@@ -161,4 +178,9 @@ def run(jobs: list[Job], solver: str = "mink", fps: float = 30.0, force: bool = 
                     results.append(res)
                     bar.update(task, description=f"{res.job.robot}/{res.job.clip}")
                     bar.advance(task)
+                    if res.status == "disk full":
+                        pool.terminate()
+                        break
+    done = {id(r.job) for r in results}
+    results += [JobResult(j, "not tried") for j in jobs if id(j) not in done]
     return results
