@@ -257,5 +257,8 @@ def corrupt_file_errors(path: str | Path, kind: str) -> Iterator[None]:
         raise
     except Exception as e:  # noqa: BLE001 - whatever a damaged file makes h5py or json raise
         first = str(e).splitlines()[0][:160] if str(e) else ""
-        why = "checksum mismatch" if "fletcher32" in first.lower() or "checksum" in first.lower() else "unreadable"
+        low = first.lower()
+        # Fletcher-32 is the only filter motionkit writes: a failing filter on read is a checksum mismatch
+        why = "checksum mismatch" if any(w in low for w in ("fletcher", "checksum", "filter returned failure")) \
+            else "unreadable"
         raise SchemaError(f"corrupt {kind} file: {why} ({e.__class__.__name__}: {first})", path) from None

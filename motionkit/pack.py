@@ -565,9 +565,6 @@ def build_dataset(
             f = cdir / f"{name}.h5"
             say(f"reading {f}")
             clip = read_clip(f)
-            if clip.clip != name:  # e.g. another clip's file copied over this name: it would pack under a wrong skill
-                raise SchemaError(f"the file holds clip '{clip.clip}', not '{name}' that the spec uses it as (copied or "
-                                  f"renamed? retarget '{name}' again)", f)
             if clip.robot != robot.name:
                 raise ConfigError(f"clip {f} is of robot {clip.robot}, but the spec's robot is {robot.name}", where)
             if abs(clip.fps - spec.fps) > 1e-6:
@@ -576,6 +573,9 @@ def build_dataset(
             if clip.qpos.shape[1] != model.nq or clip.qvel.shape[1] != model.nv:
                 raise ConfigError(f"clip {f} has qpos/qvel widths {clip.qpos.shape[1]}/{clip.qvel.shape[1]}, robot "
                                   f"{robot.name}'s model has {model.nq}/{model.nv} (stale clip? retarget again)", where)
+            if clip.clip != name:  # e.g. another clip's file copied over this name: it would pack under a wrong skill
+                raise SchemaError(f"the file holds clip '{clip.clip}', not '{name}' that the spec uses it as (copied or "
+                                  f"renamed? retarget '{name}' again)", f)
             if clip.num_frames < spec.history:
                 excluded.append({"clip": name, "skill": r.name, "file": str(f),
                                  "reasons": [f"{clip.num_frames} frames < history {spec.history}"]})

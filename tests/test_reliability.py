@@ -225,3 +225,357 @@ def test_full_disk_fit_eval_export(data, small_disk, capsys):
     rc = trainer_main(["export", str(data / "run"), "--format", "onnx", "--out", str(small_disk.path / "p.onnx")])
     _assert_disk_full(rc, capsys.readouterr().err, small_disk.path / "p.onnx")
     assert not (small_disk.path / "p.onnx").exists() and small_disk.leftovers() == []
+
+
+# --------------------------------------------------------------------------- 2, 8: absurd BVH input (fuzz corpus)
+
+
+def test_bvh_fuzz_corpus_gives_one_line_errors_and_no_output(tmp_path, capsys):
+    """Every mutant of the fuzz corpus is refused by `motionkit retarget` with exactly one error line that
+    names the file (and line where the problem has one) and says what is wrong; nothing is written."""
+    from fuzz_corpus import EXPECTED, bvh_mutants
+
+    from motionkit import cli
+
+    corpus = tmp_path / "corpus"
+    corpus.mkdir()
+    for name, text in bvh_mutants(SFU.read_text()).items():
+        (corpus / f"{name}.bvh").write_text(text)
+    out = tmp_path / "out"
+    tally = {"clear": 0, "other": []}
+    for name, fragment in EXPECTED.items():
+        p = corpus / f"{name}.bvh"
+        rc = cli.main(["retarget", str(p), "--robot", "bhl", "--skeleton", "sfu", "--out", str(out)])
+        err = capsys.readouterr().err
+        errors = [ln for ln in err.splitlines() if ln.startswith("motionkit: error:")]
+        ok = rc != 0 and len(errors) == 1 and str(p) in errors[0] and fragment in errors[0].lower() \
+            and "internal error" not in err and "Traceback" not in err
+        if ok:
+            tally["clear"] += 1
+        else:
+            tally["other"].append((name, rc, err[-300:]))
+    assert tally["other"] == [] and tally["clear"] == len(EXPECTED)
+    assert not out.exists() or not list(out.rglob("*.h5"))
+
+
+def test_bvh_bounds_name_the_line(tmp_path):
+    """2: the frame-time and value bounds point at the offending line of the file."""
+    from fuzz_corpus import bvh_mutants
+
+    from motionkit.bvh import read_bvh
+    from motionkit.errors import BVHError
+
+    lines = SFU.read_text().splitlines()
+    motion = lines.index("MOTION")
+    muts = bvh_mutants(SFU.read_text())
+    for name, line in (("frame_time_100", motion + 3), ("frame_time_1e-9", motion + 3)):
+        (tmp_path / f"{name}.bvh").write_text(muts[name])
+        with pytest.raises(BVHError) as e:
+            read_bvh(tmp_path / f"{name}.bvh", scale=0.0254)
+        assert e.value.line == line, (name, str(e.value))
+    (tmp_path / "r.bvh").write_text(muts["rotation_1e30"])
+    with pytest.raises(BVHError) as e:
+        read_bvh(tmp_path / "r.bvh", scale=0.0254)
+    mid = (len([ln for ln in lines[motion + 3:] if ln.strip()])) // 2
+    assert e.value.line == motion + 4 + mid and "1e+30" in str(e.value)
+    (tmp_path / "t.bvh").write_text(muts["root_teleport"])
+    with pytest.raises(BVHError, match=r"joint Hips between frames \d+ and \d+: [0-9.e+]+ m/s") as e:
+        read_bvh(tmp_path / "t.bvh", scale=0.0254)
+    # the shipped clips pass the same bounds
+    for f in sorted((ROOT / "raw_mocap").rglob("*.bvh")):
+        read_bvh(f, scale=0.0254 if "sfu" in f.parts else 0.01)
+
+
+# --------------------------------------------------------------------------- 3 (pack part), 4: integrity
+
+
+def _chunk_range(path: Path, dataset: str) -> tuple[int, int]:
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        info = f[dataset].id.get_chunk_info(0)
+    return info.byte_offset, info.byte_offset + info.size
+
+
+def _pack_spec(data: Path, clips: Path, names: list[str]) -> Path:
+    spec = data / f"spec_{'_'.join(names)}.toml"
+    spec.write_text(f'name = "w"\nrobot = "bhl"\nhistory = 3\nclips_dir = "{clips}"\n'
+                    'features = ["joint_pos", "joint_vel", "feet_pos_local", "feet_vel_local"]\n'
+                    f'[[skill]]\nname = "walk"\nclips = {names!r}\n'.replace("'", '"'))
+    return spec
+
+
+def test_flipped_bits_in_clip_data_are_refused_everywhere(data, tmp_path, capsys):
+    """4: a bit flip in a clip's array data fails read_clip, validate, view and pack --include-failed."""
+    from fuzz_corpus import flip_bits
+
+    from motionkit import cli
+    from motionkit.clip import read_clip
+    from motionkit.errors import SchemaError
+
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    good = (data / "clips" / "walk.h5").read_bytes()
+    lo, hi = _chunk_range(data / "clips" / "walk.h5", "joint_pos")
+    (clips / "walk.h5").write_bytes(flip_bits(good, 1, seed=3, start=lo, stop=hi))
+    with pytest.raises(SchemaError, match="checksum"):
+        read_clip(clips / "walk.h5")
+    spec = _pack_spec(tmp_path, clips, ["walk"])
+    for argv in (["validate", str(clips)], ["view", str(clips / "walk.h5"), "--save", str(tmp_path / "v.rrd")],
+                 ["pack", str(spec), "--include-failed", "--out", str(tmp_path / "w.h5")]):
+        rc = cli.main(argv)
+        err = capsys.readouterr().err
+        assert rc == 2 and err.count("\n") == 1 and "walk.h5" in err and "checksum" in err, (argv, err)
+    assert not (tmp_path / "v.rrd").exists() and not (tmp_path / "w.h5").exists()
+
+
+def test_200_bit_flips_never_give_a_traceback(data, tmp_path):
+    """4: 200 random bit flips anywhere in a clip or a dataset file: reading either refuses the file with
+    one SchemaError line or (flips in unused bytes) returns the original arrays; nothing else."""
+    from fuzz_corpus import flip_bits
+
+    from motionkit.clip import read_clip
+    from motionkit.dataset import read_dataset
+    from motionkit.errors import SchemaError
+
+    outcomes = {"refused": 0, "intact": 0}
+    for src, reader, key in ((data / "clips" / "walk.h5", read_clip, "joint_pos"),
+                             (data / "bhl.h5", read_dataset, "windows")):
+        ref = getattr(reader(src), key)
+        raw = src.read_bytes()
+        for seed in range(12):
+            p = tmp_path / f"{seed}_{src.name}"
+            p.write_bytes(flip_bits(raw, 200, seed))
+            try:
+                back = reader(p)
+            except SchemaError as e:
+                assert "\n" not in str(e) and p.name in str(e)
+                outcomes["refused"] += 1
+                continue
+            assert np.array_equal(getattr(back, key), ref)
+            outcomes["intact"] += 1
+    assert outcomes["refused"] >= 20, outcomes
+
+
+def test_pack_refuses_inconsistent_and_misnamed_clips_even_with_include_failed(data, tmp_path, capsys):
+    """4: a 1e30 in joint_pos (a consistent HDF5 file, checksums rewritten) is an inconsistent clip, not a
+    quality failure; 3: a clip file copied over another clip's name is refused by pack."""
+    import shutil
+
+    import h5py
+
+    from motionkit import cli
+    from motionkit.clip import read_clip, write_clip
+
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    shutil.copy(data / "clips" / "walk.h5", clips / "walk.h5")
+    with h5py.File(clips / "walk.h5", "a") as f:
+        f["joint_pos"][5, 2] = 1e30
+    rc = cli.main(["pack", str(_pack_spec(tmp_path, clips, ["walk"])), "--include-failed",
+                   "--out", str(tmp_path / "a.h5")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "inconsistent clip file" in err and "walk.h5" in err
+    assert not (tmp_path / "a.h5").exists()
+    # a statue (the first frame held) written under its own name, then copied over the walk's file
+    import dataclasses
+
+    walk = read_clip(data / "clips" / "walk.h5")
+    statue = dataclasses.replace(walk, clip="statue", **{
+        f.name: np.repeat(getattr(walk, f.name)[:1], walk.num_frames, axis=0) for f in dataclasses.fields(walk)
+        if isinstance(getattr(walk, f.name), np.ndarray)})
+    write_clip(statue, tmp_path / "statue.h5")
+    shutil.copy(tmp_path / "statue.h5", clips / "walk.h5")
+    rc = cli.main(["pack", str(_pack_spec(tmp_path, clips, ["walk"])), "--include-failed",
+                   "--out", str(tmp_path / "b.h5")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "holds clip 'statue', not 'walk'" in err and not (tmp_path / "b.h5").exists()
+
+
+def test_retarget_redoes_a_truncated_output(tmp_path, capsys):
+    """4: an existing output cut short is redone, not skipped; a good one is still skipped."""
+    from motionkit import cli
+    from motionkit.clip import read_clip
+
+    out = tmp_path / "out"
+    assert cli.main(["retarget", str(SFU), "--robot", "bhl", "--out", str(out)]) == 0
+    clip = next(out.rglob("*.h5"))
+    full = clip.read_bytes()
+    clip.write_bytes(full[: len(full) // 3])
+    capsys.readouterr()
+    assert cli.main(["retarget", str(SFU), "--robot", "bhl", "--out", str(out)]) == 0
+    assert "redone: the existing output was unreadable" in capsys.readouterr().out
+    assert read_clip(clip).num_frames == 68
+    mtime = clip.stat().st_mtime_ns
+    assert cli.main(["retarget", str(SFU), "--robot", "bhl", "--out", str(out)]) == 0
+    assert "1 outputs exist" in capsys.readouterr().out and clip.stat().st_mtime_ns == mtime
+
+
+# --------------------------------------------------------------------------- 5: stale temporary files, dead runs' logs
+
+
+def test_stale_temp_files_of_dead_writers_are_removed(data, tmp_path):
+    """5: a dead writer's .tmp (kill -9 mid checkpoint) goes at the next write there; a live writer's stays."""
+    import shutil
+
+    from motionkit.fileio import _writer_tag, atomic_output
+    from trainer.cli import main as trainer_main
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True, check=True)
+    host = _writer_tag().rsplit("-", 1)[0]
+    run = tmp_path / "run"
+    shutil.copytree(data / "run", run)
+    stale = run / "checkpoints" / f".ckpt_0000004.pt.{host}-{int(dead.stdout)}.x1y2.tmp"
+    stale.write_bytes(b"\0" * 10000)
+    live = run / "checkpoints" / f".ckpt_0000004.pt.{host}-{os.getpid()}.x1y3.tmp"
+    live.write_bytes(b"\0" * 10)
+    other_host = run / "checkpoints" / f".ckpt_0000004.pt.elsewhere-{int(dead.stdout)}.x1y4.tmp"
+    other_host.write_bytes(b"\0")
+    assert trainer_main(["fit", str(data / "bhl.h5"), "--resume", "--iterations", "3", "--out", str(run)]) == 0
+    assert not stale.exists() and live.exists() and other_host.exists()
+    with atomic_output(tmp_path / "x.txt") as tmp:  # the write itself leaves nothing behind
+        tmp.write_text("x")
+    assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
+
+
+def test_fresh_start_does_not_inherit_a_dead_runs_log(data, tmp_path, capsys):
+    """5: a run killed before its first checkpoint left log lines 0-9; starting again must not append."""
+    import json
+
+    from trainer.cli import main as trainer_main
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "log.jsonl").write_text("".join(json.dumps({"iteration": i, "task_reward": 9.0}) + "\n" for i in range(10)))
+    assert trainer_main(["fit", str(data / "bhl.h5"), *TINY, "--iterations", "2", "--out", str(run)]) == 0
+    log = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in log] == [0, 1] and all(r["task_reward"] != 9.0 for r in log)
+    assert "removing log.jsonl and events of an earlier run" in capsys.readouterr().out
+
+
+# --------------------------------------------------------------------------- 6: concurrent retargets
+
+
+def test_output_appearing_meanwhile_is_not_overwritten(tmp_path):
+    """6: the final rename never replaces a file another process created after the existence check."""
+    from motionkit.errors import OutputExistsError
+    from motionkit.fileio import atomic_output
+
+    target = tmp_path / "c.h5"
+    with pytest.raises(OutputExistsError):
+        with atomic_output(target) as tmp:
+            tmp.write_text("mine")
+            target.write_text("theirs")  # the other process finished first
+    assert target.read_text() == "theirs" and [p.name for p in tmp_path.iterdir()] == ["c.h5"]
+
+
+def test_two_concurrent_retargets_into_one_out_both_succeed(tmp_path):
+    """6: two `motionkit retarget` processes on the same clips into one --out: both exit 0, each output is
+    written once and readable, the slower reports skips, not failures."""
+    from motionkit.clip import read_clip
+
+    second = tmp_path / "walk_copy.bvh"
+    second.write_text(SFU.read_text())
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "motionkit.cli", "retarget", str(SFU), str(second), "--robot", "bhl",
+           "--skeleton", "sfu", "--out", str(out)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    procs = [subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(2)]
+    res = [p.communicate(timeout=300) + (p.returncode,) for p in procs]
+    for stdout, stderr, rc in res:
+        assert rc == 0, stderr[-2000:]
+        assert "failed" not in stdout and "motionkit: error" not in stderr
+    clips = sorted(out.rglob("*.h5"))
+    assert len(clips) == 2 and all(read_clip(c).num_frames == 68 for c in clips)
+    assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
+
+
+# --------------------------------------------------------------------------- 7: trainer settings, divergence
+
+
+@pytest.mark.parametrize("setting, says", [
+    ("ppo.num_mini_batches=0", "ppo.num_mini_batches"),
+    ("ppo.learning_rate=-1", "ppo.learning_rate"),
+    ("ppo.learning_rate=nan", "ppo.learning_rate is nan"),
+    ('ppo.schedule="cosine"', "ppo.schedule must be adaptive or fixed"),
+    ("ppo.gamma=2", "ppo.gamma"),
+    ("amp.learning_rate=0", "amp.learning_rate"),
+])
+def test_bad_trainer_settings_are_one_line_errors(data, tmp_path, capsys, setting, says):
+    from trainer.cli import main as trainer_main
+
+    rc = trainer_main(["fit", str(data / "bhl.h5"), *TINY, "--set", setting, "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and err.startswith("trainer: error:") and says in err, err
+    assert not (tmp_path / "r").exists()
+
+
+def test_divergence_short_of_nan_stops_and_keeps_the_last_good_checkpoint(data, tmp_path):
+    """7: a fixed learning rate of 0.5 sends the KL to ~1e9 with finite numbers; the run stops at that
+    iteration like on a NaN, and the checkpoint written before stays the latest."""
+    import torch
+
+    from trainer import checkpoint
+    from trainer.config import resolve
+    from trainer.fit import TrainingError, Trainer
+
+    over = [TINY[i + 1] for i in range(len(TINY)) if TINY[i] == "--set"] + ["env.num_envs=8",
+                                                                           "train.checkpoint_every=1",
+                                                                           "train.iterations=2"]
+    tr = Trainer(resolve("small_cpu", "bhl", over), data / "bhl.h5", "bhl", tmp_path / "run")
+    tr.run()
+    good = checkpoint.latest(tmp_path / "run")
+    before = good.read_bytes()
+    tr.ppo.cfg.schedule = "fixed"
+    tr.ppo._set_learning_rate(0.5)
+    tr.cfg.train.iterations = 6
+    with pytest.raises(TrainingError) as e:
+        tr.run()
+    msg = str(e.value)
+    assert "iteration 2" in msg and "training diverged (kl" in msg and "last good checkpoint" in msg, msg
+    assert checkpoint.latest(tmp_path / "run").read_bytes() == before
+    assert all(torch.isfinite(p).all() for p in tr.actor_critic.parameters())  # finite, yet absurd
+
+
+# --------------------------------------------------------------------------- 15: checkpoint sizes
+
+
+def test_only_resume_file_carries_the_replay_buffer(data):
+    from trainer import checkpoint
+
+    run = data / "run"
+    full = checkpoint.load(run / checkpoint.RESUME)
+    assert full["replay"] is not None and full["replay"]["size"] > 0
+    small = [run / checkpoint.LATEST, *sorted((run / "checkpoints").glob("ckpt_*.pt"))]
+    assert len(small) >= 2
+    replay_bytes = full["replay"]["features"].numel() * full["replay"]["features"].element_size()
+    for p in small:
+        assert checkpoint.load(p)["replay"] is None
+        # the buffer is the difference (paper/small_cpu runs: 100-200k windows x 110 floats = 44-88 MB)
+        assert (run / checkpoint.RESUME).stat().st_size - p.stat().st_size >= 0.95 * replay_bytes, p
+    assert os.path.samefile(run / checkpoint.LATEST, sorted((run / "checkpoints").glob("ckpt_*.pt"))[-1])
+
+
+# --------------------------------------------------------------------------- 16: trainer fit DATASET alone
+
+
+def test_fit_with_dataset_alone_picks_robot_and_a_cpu_sized_config(data, tmp_path, capsys):
+    import torch
+
+    from trainer.cli import default_config
+    from trainer.cli import main as trainer_main
+
+    name, extra, why = default_config([])
+    if torch.cuda.is_available():
+        assert name == "paper"
+        return
+    assert name == "small_cpu" and extra == ["train.max_wall_s=300"] and "no CUDA device" in why
+    assert default_config(["train.iterations=5"])[1] == []  # the user's own length wins
+    rc = trainer_main(["fit", str(data / "bhl.h5"), "--iterations", "1", "--envs", "4", "--out", str(tmp_path / "r")])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "robot bhl (recorded in the dataset" in out and "no --config given" in out and "small_cpu" in out
+    cfg = tomllib.loads((tmp_path / "r" / "config.toml").read_text())
+    assert cfg["policy"]["actor_hidden"] == [256, 256] and cfg["env"]["num_envs"] == 4
