@@ -30,7 +30,9 @@ from motionkit.features import FeatureLayout
 from motionkit.fileio import corrupt_file_errors, h5_output, open_checked_h5
 
 SCHEMA = "motionkit.amp_dataset"
-SCHEMA_VERSION = 1
+# 2: velocity features are backward differences of consecutive 30 Hz states on both sides
+# (motionkit.features.VELOCITY_OPERATOR); windows end at t >= history. Version-1 files must be re-packed.
+SCHEMA_VERSION = 2
 
 # Root attributes (JSON-encoded where marked in docs/dataset.md).
 ATTRS = (

@@ -4,10 +4,19 @@ The AMP discriminator must see reference data and policy data through exactly
 the same function, or it learns to tell them apart by their implementation
 instead of by their motion. So both sides go through this module:
 
-    reference clip ----state_from_clip----\\
-                                            >-- FeatureState --compute_features--> (N, D) rows
-    MuJoCo (env) ---state_from_mjdata-----/                   --amp_observation--> (N, H*D + S) AMP windows
-                    state_from_arrays (batched qpos/qvel/xpos/cvel, e.g. MJX or MuJoCo Warp)
+    reference clip ----state_from_qpos (FK)--\\
+                                               >-- FeatureState --compute_features--> (N, D) rows
+    MuJoCo (env) ---state_from_arrays---------/    (+ the state   --amp_observation--> (N, H*D + S) AMP windows
+                    (batched qpos/xpos, MuJoCo C or Warp)           one control step earlier)
+
+One velocity operator. Every velocity feature (joint_vel, feet_vel_local, root_lin_vel_local,
+root_ang_vel_local) is the BACKWARD DIFFERENCE of two consecutive control-rate (30 Hz) states,
+``(x(t) - x(t-1)) / dt``, computed by :func:`compute_features` from the state at t and the state one
+step earlier, which both sides have: the packer from consecutive clip frames (:func:`sequence_features`),
+the environment from the state it reached and the one before. Neither side's own velocity (MuJoCo's
+instantaneous ``qvel``, the clip's central differences) enters a feature: at 30 Hz those differ by
+1.5-6x at light joints, which a discriminator separates trivially. Angular velocity is the rotation
+vector of ``q(t) q(t-1)^-1`` over dt.
 
 A :class:`FeatureSpec` is built from a :class:`~motionkit.robot.RobotSpec` and
 an ordered list of feature-set names (:data:`FEATURES`); its
@@ -54,29 +63,59 @@ PAPER_HISTORY = 3
 
 @dataclass
 class FeatureState:
-    """Robot state arrays both sides have, time/batch-first ``(N, ...)``. World frame, SI units.
+    """Robot positions both sides have, time/batch-first ``(N, ...)``. World frame, SI units.
 
-    ``joint_pos``/``joint_vel`` hold the ACTUATED joints in actuator order.
-    ``feet_vel``, ``root_lin_vel`` and ``root_ang_vel`` may be None when no
-    requested feature needs them.
+    ``joint_pos`` holds the ACTUATED joints in actuator order. Velocities are not part of a state: a
+    velocity feature is the difference of two states (module docstring).
     """
 
     root_pos: np.ndarray  # (N, 3) m
     root_quat: np.ndarray  # (N, 4) wxyz
     joint_pos: np.ndarray  # (N, J) rad (m for slide joints)
-    joint_vel: np.ndarray  # (N, J) rad/s
     feet_pos: np.ndarray  # (N, 2, 3) m, foot body origins (left, right)
     hands_pos: np.ndarray  # (N, H, 3) m, hand body origins (H = 0 without arms)
-    feet_vel: np.ndarray | None = None  # (N, 2, 3) m/s, linear velocity of the foot body origins
-    root_lin_vel: np.ndarray | None = None  # (N, 3) m/s, root body origin
-    root_ang_vel: np.ndarray | None = None  # (N, 3) rad/s
+
+    FIELDS = ("root_pos", "root_quat", "joint_pos", "feet_pos", "hands_pos")
 
     @property
     def num(self) -> int:
         return int(self.root_pos.shape[0])
 
+    def take(self, rows: Any) -> "FeatureState":
+        """The states of ``rows`` (an index array or slice), as copies."""
+        xp = X.namespace(self.root_pos)
+        return FeatureState(**{k: xp.asarray(getattr(self, k)[rows], copy=True) for k in self.FIELDS})
+
+    def assign(self, rows: Any, other: "FeatureState") -> None:
+        """Overwrite the states of ``rows`` with ``other`` (same field shapes past the first axis)."""
+        for k in self.FIELDS:
+            getattr(self, k)[rows] = getattr(other, k)
+
 
 # --------------------------------------------------------------------------- feature sets
+
+
+@dataclass(frozen=True)
+class _Step:
+    """What a feature is computed from: the state at t, the state at t-1 and the step ``dt`` (s)."""
+
+    now: FeatureState
+    prev: FeatureState | None
+    dt: float | None
+    heading: tuple[Any, Any]  # (cos, sin) of the root yaw at t
+
+    def diff(self, name: str) -> Any:
+        """Backward difference ``(x(t) - x(t-1)) / dt`` of state field ``name``."""
+        if self.prev is None or self.dt is None:
+            raise ValueError("velocity features need the state one control step earlier and dt "
+                             "(compute_features(state, spec, previous=..., dt=...))")
+        return (getattr(self.now, name) - getattr(self.prev, name)) / self.dt
+
+    def angular_velocity(self) -> Any:
+        """World angular velocity (N, 3): rotation vector of ``q(t) q(t-1)^-1`` over dt."""
+        if self.prev is None or self.dt is None:
+            raise ValueError("root_ang_vel_local needs the state one control step earlier and dt")
+        return rotation_vector(self.now.root_quat, self.prev.root_quat) / self.dt
 
 
 @dataclass(frozen=True)
@@ -85,8 +124,21 @@ class _FeatureDef:
     frame: str
     doc: str
     columns: Callable[["FeatureSpec"], list[str]]
-    compute: Callable[[FeatureState, tuple[Any, Any]], Any]  # (state, (cos, sin) of the root yaw) -> (N, width)
-    needs: tuple[str, ...] = ()  # FeatureState fields beyond the always-present ones
+    compute: Callable[[_Step], Any]  # -> (N, width)
+    velocity: bool = False  # a backward difference of two states
+
+
+def rotation_vector(q: Any, q_prev: Any) -> Any:
+    """Rotation vectors (N, 3), world frame, of the rotations taking ``q_prev`` to ``q`` (wxyz, (N, 4))."""
+    xp = X.namespace(q)
+    conj = xp.concat([q_prev[:, :1], -q_prev[:, 1:]], axis=1)
+    d = X.quat_mul(X.normalize(q), X.normalize(conj))
+    d = xp.where(d[:, :1] < 0, -d, d)
+    v = d[:, 1:]
+    n = xp.linalg.vector_norm(v, axis=1)
+    angle = 2.0 * xp.atan2(n, d[:, 0])
+    scale = xp.where(n > 1e-12, angle / xp.where(n > 1e-12, n, xp.ones_like(n)), 2.0 * xp.ones_like(n))
+    return v * scale[:, None]
 
 
 def _to_heading(v: Any, heading: tuple[Any, Any]) -> Any:
@@ -96,6 +148,7 @@ def _to_heading(v: Any, heading: tuple[Any, Any]) -> Any:
 
 
 def _points_local(points: Any, state: FeatureState, heading: tuple[Any, Any]) -> Any:
+    """Points ``(N, K, 3)`` relative to the root, in the heading frame, flattened ``(N, 3K)``."""
     xp = X.namespace(points)
     rel = points - state.root_pos[:, None, :]
     return xp.reshape(_to_heading(rel, heading), (state.num, -1))
@@ -110,43 +163,41 @@ def _xyz(names: Sequence[str]) -> list[str]:
     return [f"{n}.{a}" for n in names for a in XYZ]
 
 
-def _need(state: FeatureState, name: str) -> np.ndarray:
-    v = getattr(state, name)
-    if v is None:
-        raise ValueError(f"FeatureState.{name} is required by the requested features but is None")
-    return v
-
-
 FEATURES: dict[str, _FeatureDef] = {
     "joint_pos": _FeatureDef(
         "rad (m for slide joints)", "joint", "actuated joint positions, actuator order",
-        lambda fs: list(fs.joints), lambda s, h: s.joint_pos),
+        lambda fs: list(fs.joints), lambda st: st.now.joint_pos),
     "joint_vel": _FeatureDef(
-        "rad/s (m/s for slide joints)", "joint", "actuated joint velocities, actuator order",
-        lambda fs: list(fs.joints), lambda s, h: s.joint_vel),
+        "rad/s (m/s for slide joints)", "joint",
+        "actuated joint velocities, actuator order: backward difference of joint_pos over one control step",
+        lambda fs: list(fs.joints), lambda st: st.diff("joint_pos"), velocity=True),
     "feet_pos_local": _FeatureDef(
         "m", "heading", "foot body origins (left, right) relative to the root, heading frame",
-        lambda fs: _xyz(SIDES), lambda s, h: _points_local(s.feet_pos, s, h)),
+        lambda fs: _xyz(SIDES), lambda st: _points_local(st.now.feet_pos, st.now, st.heading)),
     "hands_pos_local": _FeatureDef(
         "m", "heading", "hand body origins (left, right) relative to the root, heading frame",
-        lambda fs: _xyz(fs.hand_sides), lambda s, h: _points_local(s.hands_pos, s, h)),
+        lambda fs: _xyz(fs.hand_sides), lambda st: _points_local(st.now.hands_pos, st.now, st.heading)),
     "feet_vel_local": _FeatureDef(
-        "m/s", "heading", "world linear velocity of the foot body origins, rotated into the heading frame",
-        lambda fs: _xyz(SIDES), lambda s, h: _vectors_local(_need(s, "feet_vel"), h), ("feet_vel",)),
+        "m/s", "heading", "world velocity of the foot body origins (backward difference of their world "
+        "positions over one control step), rotated into the heading frame at t",
+        lambda fs: _xyz(SIDES), lambda st: _vectors_local(st.diff("feet_pos"), st.heading), velocity=True),
     "root_height": _FeatureDef(
         "m", "world", "root body origin height above the floor (z = 0)",
-        lambda fs: ["z"], lambda s, h: s.root_pos[:, 2:3]),
+        lambda fs: ["z"], lambda st: st.now.root_pos[:, 2:3]),
     "root_lin_vel_local": _FeatureDef(
-        "m/s", "heading", "root linear velocity, heading frame",
-        lambda fs: list(XYZ), lambda s, h: _to_heading(_need(s, "root_lin_vel"), h), ("root_lin_vel",)),
+        "m/s", "heading", "root linear velocity (backward difference of root_pos), heading frame at t",
+        lambda fs: list(XYZ), lambda st: _to_heading(st.diff("root_pos"), st.heading), velocity=True),
     "root_ang_vel_local": _FeatureDef(
-        "rad/s", "heading", "root angular velocity, heading frame",
-        lambda fs: list(XYZ), lambda s, h: _to_heading(_need(s, "root_ang_vel"), h), ("root_ang_vel",)),
+        "rad/s", "heading", "root angular velocity (rotation vector of q(t) q(t-1)^-1 over dt), heading frame at t",
+        lambda fs: list(XYZ), lambda st: _to_heading(st.angular_velocity(), st.heading), velocity=True),
     "gravity_local": _FeatureDef(
         "1", "root body", "unit gravity direction (0, 0, -1) in the root body frame (tilt)",
         lambda fs: list(XYZ),
-        lambda s, h: _gravity_local(s.root_quat)),
+        lambda st: _gravity_local(st.now.root_quat)),
 }
+
+# How every velocity feature is computed (written into packed datasets; see the module docstring)
+VELOCITY_OPERATOR = "backward difference of consecutive control-step states"
 
 
 def _gravity_local(quat: Any) -> Any:
@@ -326,9 +377,16 @@ class FeatureSpec:
         return self.layout.dim
 
     @property
-    def needs(self) -> set[str]:
-        """Optional :class:`FeatureState` fields the features need."""
-        return {n for f in self.features for n in FEATURES[f].needs}
+    def has_velocity(self) -> bool:
+        """Whether some feature is a velocity (needs the previous state)."""
+        return any(FEATURES[f].velocity for f in self.features)
+
+    def velocity_columns(self) -> np.ndarray:
+        """Boolean mask ``(dim,)`` of the velocity features' columns."""
+        mask = np.zeros(self.dim, dtype=bool)
+        for g in self.layout.groups:
+            mask[g.slice] = FEATURES[g.name].velocity
+        return mask
 
     def index(self, model: mujoco.MjModel) -> _ModelIndex:
         """qpos/dof addresses and body ids in ``model``, looked up by name (robot model or scene model alike)."""
@@ -375,25 +433,47 @@ class FeatureSpec:
 # --------------------------------------------------------------------------- compute
 
 
-def compute_features(state: FeatureState, spec: FeatureSpec) -> Any:
-    """Feature rows ``(N, spec.dim)`` from state arrays, columns as in ``spec.layout``.
+def compute_features(state: FeatureState, spec: FeatureSpec, previous: FeatureState | None = None,
+                     dt: float | None = None) -> Any:
+    """Feature rows ``(N, spec.dim)`` of the states ``state``, columns as in ``spec.layout``.
+
+    ``previous`` holds the same N states one control step (``dt`` s) earlier; velocity features are the
+    backward differences between the two (module docstring), so they need both.
 
     Array-namespace generic: numpy state arrays give float64 numpy rows, torch
     tensors give rows of their dtype on their device (the MuJoCo Warp backend).
     """
     n = state.num
-    if tuple(state.joint_pos.shape) != (n, len(spec.joints)) or tuple(state.joint_vel.shape) != (n, len(spec.joints)):
-        raise ValueError(f"joint arrays must be (N, {len(spec.joints)}) for robot {spec.robot}, got "
-                         f"{tuple(state.joint_pos.shape)} and {tuple(state.joint_vel.shape)}")
+    if tuple(state.joint_pos.shape) != (n, len(spec.joints)):
+        raise ValueError(f"joint_pos must be (N, {len(spec.joints)}) for robot {spec.robot}, got "
+                         f"{tuple(state.joint_pos.shape)}")
+    if previous is not None and previous.num != n:
+        raise ValueError(f"previous has {previous.num} states, state has {n}")
     xp = X.namespace(state.root_quat)
     yaw = X.yaw_of_quat(state.root_quat)
-    heading = (xp.cos(yaw), xp.sin(yaw))
+    step = _Step(state, previous, dt, (xp.cos(yaw), xp.sin(yaw)))
     if xp is np:
         out = np.empty((n, spec.dim))
         for g in spec.layout.groups:
-            out[:, g.slice] = FEATURES[g.name].compute(state, heading)
+            out[:, g.slice] = FEATURES[g.name].compute(step)
         return out
-    return xp.concat([FEATURES[g.name].compute(state, heading) for g in spec.layout.groups], axis=1)
+    return xp.concat([FEATURES[g.name].compute(step) for g in spec.layout.groups], axis=1)
+
+
+def sequence_features(states: FeatureState, spec: FeatureSpec, dt: float) -> np.ndarray:
+    """Feature rows ``(T, D)`` of a time series of states ``dt`` apart (a clip's frames).
+
+    Row t's velocities difference frames t and t-1; row 0, which has no earlier frame, takes row 1's
+    velocities (no AMP window contains row 0: windows end at t >= history, see motionkit.pack).
+    """
+    T = states.num
+    if T < 2:
+        raise ValueError(f"a feature sequence needs at least 2 frames, got {T}")
+    prev = states.take(np.concatenate([[0], np.arange(T - 1)]))
+    rows = compute_features(states, spec, prev, dt)
+    vel = spec.velocity_columns()
+    rows[0, vel] = rows[1, vel]
+    return rows
 
 
 def amp_observation(feature_history: np.ndarray, skill: np.ndarray | int | None, num_skills: int) -> np.ndarray:
@@ -428,15 +508,12 @@ def amp_observation(feature_history: np.ndarray, skill: np.ndarray | int | None,
 # --------------------------------------------------------------------------- state builders
 
 
-def state_from_clip(clip: Any, spec: FeatureSpec, robot: RobotSpec | None = None) -> FeatureState:
-    """State arrays of every frame of a :class:`~motionkit.clip.RobotClip`.
+def state_from_clip(clip: Any, spec: FeatureSpec) -> FeatureState:
+    """States of every frame of a :class:`~motionkit.clip.RobotClip` from its stored position arrays
+    (``root_pos``, ``root_quat``, ``joint_pos`` picked by name, ``feet_pos_world``, ``hands_pos_world``).
 
-    Positions come from the clip's stored arrays (``root_pos``, ``root_quat``,
-    ``joint_pos``/``joint_vel`` picked by name, ``feet_pos_world``,
-    ``hands_pos_world``). Foot velocities, which clips do not store, are
-    computed by MuJoCo from the clip's ``qpos``/``qvel`` exactly as
-    :func:`state_from_mjdata` does (so both sides agree), which needs ``robot``
-    (loaded by name when not given).
+    The packer uses :func:`state_from_qpos` (forward kinematics of the clip's ``qpos``, the environment's
+    path); this reads the clip's own arrays, which agree with it to float precision (tests/test_features.py).
     """
     from motionkit.errors import SchemaError
 
@@ -450,99 +527,49 @@ def state_from_clip(clip: Any, spec: FeatureSpec, robot: RobotSpec | None = None
     if clip.hands_pos_world.shape[1] != len(spec.hand_bodies):
         raise SchemaError(f"clip '{clip.clip}' has {clip.hands_pos_world.shape[1]} hands, robot {spec.robot} "
                           f"has {len(spec.hand_bodies)}")
-    state = FeatureState(
+    return FeatureState(
         root_pos=np.asarray(clip.root_pos, dtype=float),
         root_quat=np.asarray(clip.root_quat, dtype=float),
         joint_pos=np.asarray(clip.joint_pos, dtype=float)[:, cols],
-        joint_vel=np.asarray(clip.joint_vel, dtype=float)[:, cols],
         feet_pos=np.asarray(clip.feet_pos_world, dtype=float),
         hands_pos=np.asarray(clip.hands_pos_world, dtype=float),
-        root_lin_vel=np.asarray(clip.root_lin_vel_world, dtype=float),
-        root_ang_vel=np.asarray(clip.root_ang_vel_world, dtype=float),
     )
-    if "feet_vel" in spec.needs:
-        robot = robot if robot is not None else RobotSpec.load(clip.robot)
-        state.feet_vel = feet_velocity_from_qpos(robot.model, spec, clip.qpos, clip.qvel)
-    return state
 
 
-def feet_velocity_from_qpos(model: mujoco.MjModel, spec: FeatureSpec, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-    """(N, 2, 3) world linear velocities of the foot body origins for configurations ``qpos``/``qvel``."""
-    idx = spec.index(model)
+def state_from_qpos(model: mujoco.MjModel, spec: FeatureSpec, qpos: np.ndarray) -> FeatureState:
+    """States of configurations ``qpos (N, nq)`` of ``model``, body positions by forward kinematics."""
+    qpos = np.asarray(qpos, dtype=float)
     d = mujoco.MjData(model)
-    n = qpos.shape[0]
-    xpos = np.empty((n, 2, 3))
-    cvel = np.empty((n, 2, 6))
-    com = np.empty((n, 2, 3))
-    roots = model.body_rootid[idx.feet]
-    for t in range(n):
+    xpos = np.empty((qpos.shape[0], model.nbody, 3))
+    for t in range(qpos.shape[0]):
         d.qpos[:] = qpos[t]
-        d.qvel[:] = qvel[t]
-        _kinematics(model, d, velocities=True)
-        xpos[t] = d.xpos[idx.feet]
-        cvel[t] = d.cvel[idx.feet]
-        com[t] = d.subtree_com[roots]
-    return _point_velocity(xpos, cvel, com)
+        mujoco.mj_kinematics(model, d)
+        xpos[t] = d.xpos
+    return state_from_arrays(spec, model, qpos, xpos)
 
 
-def _point_velocity(xpos: Any, cvel: Any, subtree_com: Any) -> Any:
-    """Linear velocity of body origins from MuJoCo's ``cvel`` ([angular, linear] at the root subtree's CoM)."""
-    w = cvel[..., :3]
-    v = cvel[..., 3:]
-    return v + X.namespace(xpos).linalg.cross(w, xpos - subtree_com)
+def state_from_arrays(spec: FeatureSpec, model: mujoco.MjModel, qpos: Any, xpos: Any) -> FeatureState:
+    """State from batched MuJoCo arrays ``qpos (N, nq)`` and ``xpos (N, nbody, 3)``.
 
-
-def _kinematics(model: mujoco.MjModel, d: mujoco.MjData, velocities: bool) -> None:
-    mujoco.mj_kinematics(model, d)
-    if velocities:
-        mujoco.mj_comPos(model, d)
-        mujoco.mj_comVel(model, d)
-
-
-def state_from_arrays(
-    spec: FeatureSpec,
-    model: mujoco.MjModel,
-    qpos: np.ndarray,
-    qvel: np.ndarray,
-    xpos: np.ndarray,
-    cvel: np.ndarray | None = None,
-    subtree_com: np.ndarray | None = None,
-) -> FeatureState:
-    """State from batched MuJoCo arrays: ``qpos (N, nq)``, ``qvel (N, nv)``, ``xpos (N, nbody, 3)`` and,
-    for foot velocities, ``cvel (N, nbody, 6)`` and ``subtree_com (N, nbody, 3)``.
-
-    The arrays must be consistent: ``xpos``/``cvel``/``subtree_com`` computed
-    from this ``qpos``/``qvel`` (after ``mj_step`` they lag one step behind
-    ``qpos``; run ``mj_forward`` or kinematics + ``mj_comPos`` + ``mj_comVel``
-    first). This is the path for MJX / MuJoCo Warp batches. numpy inputs are
-    used as float64; torch tensors stay in their dtype on their device.
+    ``xpos`` must be computed from this ``qpos`` (after ``mj_step`` body positions lag one step behind
+    ``qpos``; run ``mj_kinematics`` or ``mj_forward`` first). This is the environment's path, for MuJoCo C
+    and MuJoCo Warp batches alike. numpy inputs are used as float64; torch tensors stay in their dtype on
+    their device. Every field is a copy.
     """
     idx = spec.index(model)
     if isinstance(qpos, np.ndarray) or not hasattr(qpos, "__dlpack__"):  # numpy or array-likes: float64 numpy
         qpos = np.asarray(qpos, dtype=float)
-        qvel = np.asarray(qvel, dtype=float)
         xpos = np.asarray(xpos, dtype=float)
     xp = X.namespace(qpos)
     ix = idx.arrays_like(qpos)
-    a, v = idx.root_qpos, idx.root_dof
-    quat = X.normalize(qpos[:, a + 3 : a + 7])
-    state = FeatureState(
+    a = idx.root_qpos
+    return FeatureState(
         root_pos=xp.asarray(qpos[:, a : a + 3], copy=True),
-        root_quat=quat,
-        joint_pos=qpos[:, ix["joint_qpos"]],
-        joint_vel=qvel[:, ix["joint_dof"]],
-        feet_pos=xpos[:, ix["feet"]],
-        hands_pos=xpos[:, ix["hands"]],
-        root_lin_vel=xp.asarray(qvel[:, v : v + 3], copy=True),  # free joint: linear velocity in the world frame
-        root_ang_vel=X.quat_rotate(quat, qvel[:, v + 3 : v + 6]),  # free joint: angular velocity in the body frame
+        root_quat=X.normalize(qpos[:, a + 3 : a + 7]),
+        joint_pos=xp.asarray(qpos[:, ix["joint_qpos"]], copy=True),
+        feet_pos=xp.asarray(xpos[:, ix["feet"]], copy=True),
+        hands_pos=xp.asarray(xpos[:, ix["hands"]], copy=True),
     )
-    if "feet_vel" in spec.needs:
-        if cvel is None or subtree_com is None:
-            raise ValueError("feet_vel_local needs cvel and subtree_com")
-        if xp is np:
-            cvel, subtree_com = np.asarray(cvel), np.asarray(subtree_com)
-        state.feet_vel = _point_velocity(xpos[:, ix["feet"]], cvel[:, ix["feet"]], subtree_com[:, ix["feet_roots"]])
-    return state
 
 
 def state_from_mjdata(
@@ -553,26 +580,21 @@ def state_from_mjdata(
 ) -> FeatureState:
     """State of one ``MjData`` (N = 1) or a list of them (one row each).
 
-    With ``forward`` (default) the kinematics (and, for foot velocities,
-    ``mj_comPos``/``mj_comVel``) are recomputed from each data's qpos/qvel
-    first, so the features always describe the current state even right after
-    ``mj_step`` (whose body positions lag one step). Pass ``forward=False``
-    when ``mj_forward`` has just run.
+    With ``forward`` (default) the kinematics are recomputed from each data's qpos first, so the state
+    describes the current configuration even right after ``mj_step`` (whose body positions lag one
+    step). Pass ``forward=False`` when ``mj_forward`` has just run.
     """
     datas = [data] if isinstance(data, mujoco.MjData) else list(data)
-    vel = "feet_vel" in spec.needs
     if forward:
         for d in datas:
-            _kinematics(model, d, vel)
+            mujoco.mj_kinematics(model, d)
     qpos = np.stack([d.qpos for d in datas])
-    qvel = np.stack([d.qvel for d in datas])
     xpos = np.stack([d.xpos for d in datas])
-    cvel = np.stack([d.cvel for d in datas]) if vel else None
-    com = np.stack([d.subtree_com for d in datas]) if vel else None
-    return state_from_arrays(spec, model, qpos, qvel, xpos, cvel, com)
+    return state_from_arrays(spec, model, qpos, xpos)
 
 
 def features_from_mjdata(model: mujoco.MjModel, data: mujoco.MjData | Sequence[mujoco.MjData],
-                         spec: FeatureSpec, forward: bool = True) -> np.ndarray:
-    """Shortcut: ``compute_features(state_from_mjdata(...), spec)``."""
-    return compute_features(state_from_mjdata(model, data, spec, forward=forward), spec)
+                         spec: FeatureSpec, previous: FeatureState | None = None, dt: float | None = None,
+                         forward: bool = True) -> np.ndarray:
+    """Shortcut: ``compute_features(state_from_mjdata(...), spec, previous, dt)``."""
+    return compute_features(state_from_mjdata(model, data, spec, forward=forward), spec, previous, dt)

@@ -33,7 +33,8 @@ import numpy as np
 from motionkit import __version__, paths
 from motionkit.errors import ConfigError, MotionkitError, SchemaError
 from motionkit.features import (
-    FEATURES, PAPER_FEATURES, PAPER_HISTORY, FeatureSpec, amp_observation, compute_features, state_from_clip,
+    FEATURES, PAPER_FEATURES, PAPER_HISTORY, VELOCITY_OPERATOR, FeatureSpec, amp_observation, sequence_features,
+    state_from_qpos,
 )
 
 _SPEC_KEYS = {
@@ -346,11 +347,14 @@ def noise_positions(rng: np.random.Generator, frames: int, joints: int, sigma: f
 
 
 def noise_velocities(pos: np.ndarray, fps: float) -> np.ndarray:
-    """Velocities consistent with noise positions: central differences at ``fps`` (one-sided at the
-    ends), the convention of the clips' ``joint_vel``."""
+    """Joint velocities of the reference states (``qvel``, used for RSI) consistent with noise positions:
+    backward differences at ``fps``, the operator of the velocity features (frame 0 takes frame 1's)."""
     if pos.shape[0] < 2:
         return np.zeros_like(pos)
-    return np.gradient(pos, 1.0 / fps, axis=0)
+    v = np.empty_like(pos)
+    v[1:] = np.diff(pos, axis=0) * fps
+    v[0] = v[1]
+    return v
 
 
 # --------------------------------------------------------------------------- cycles (MT baseline)
@@ -556,6 +560,8 @@ def build_dataset(
     exclude = spec.exclude_failed and not include_failed
     thr = Thresholds.load(thresholds if thresholds is not None else spec.quality_thresholds)
     model = robot.model
+    noise_qpos = robot.qpos_indices(noise_joints, model) if noise_joints else np.zeros(0, dtype=np.int64)
+    noise_dof = robot.dof_indices(noise_joints, model) if noise_joints else np.zeros(0, dtype=np.int64)
     used: list[tuple[int, str, Path, Any]] = []  # (skill id, clip name, file, clip)
     excluded: list[dict[str, Any]] = []
     failed_included: list[dict[str, Any]] = []
@@ -626,21 +632,27 @@ def build_dataset(
     offset = 0
     for c, (sid, name, f, clip) in enumerate(used):
         T = clip.num_frames
-        x = compute_features(state_from_clip(clip, fspec, robot), fspec)
-        if spec.noise is not None:
+        if T < H + 1:
+            raise ConfigError(f"clip '{name}' has {T} frames; an AMP window of history {H} needs at least {H + 1}",
+                              where)
+        clip_qpos = np.array(clip.qpos, dtype=float)
+        clip_qvel = np.array(clip.qvel, dtype=float)
+        if spec.noise is not None:  # the substituted joints' data is noise; everything else follows from it
             pos = noise_positions(rng, T, len(noise_joints), spec.noise.sigma, clip.fps, spec.noise.correlation_s)
-            x[:, noise_cols["joint_pos"]] = pos
-            if "joint_vel" in noise_cols:
-                x[:, noise_cols["joint_vel"]] = noise_velocities(pos, clip.fps)
-        t = np.arange(H - 1, T)
+            clip_qpos[:, noise_qpos] = pos
+            clip_qvel[:, noise_dof] = noise_velocities(pos, clip.fps)
+        # one path with the environment: forward kinematics of the configurations, velocities as
+        # backward differences of consecutive frames (motionkit.features)
+        x = sequence_features(state_from_qpos(model, fspec, clip_qpos), fspec, 1.0 / clip.fps)
+        t = np.arange(H, T)  # windows end at t >= H: row 0 has no earlier frame to difference
         hist = x[t[:, None] + np.arange(-H + 1, 1)[None, :]]  # (W_c, H, D), oldest first
         windows.append(amp_observation(hist, sid, S_hot).astype(np.float32))
         wframe.append(offset + t)
         wclip.append(np.full(len(t), c))
         wskill.append(np.full(len(t), sid))
         feats.append(x)
-        qpos.append(np.asarray(clip.qpos, dtype=float))
-        qvel.append(np.asarray(clip.qvel, dtype=float))
+        qpos.append(clip_qpos)
+        qvel.append(clip_qvel)
         contact.append(np.asarray(clip.foot_contact, dtype=bool))
         fclip.append(np.full(T, c))
         findex.append(np.arange(T))
@@ -660,7 +672,8 @@ def build_dataset(
         names = layout.column_names
         noise_meta = {"groups": list(spec.noise.groups), "joints": noise_joints, "sigma": spec.noise.sigma,
                       "seed": spec.noise.seed, "correlation_s": spec.noise.correlation_s,
-                      "velocity": "central differences of the noise positions at the clip fps",
+                      "velocity": "backward differences of the noise positions at the clip fps; feet and "
+                                  "hand positions by forward kinematics of the substituted configuration",
                       "columns": [names[i] for i in np.flatnonzero(noise_mask)]}
     ds = AmpDataset(
         name=spec.name, description=spec.description, robot=robot.name, fps=spec.fps, history=H,

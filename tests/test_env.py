@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from motionkit.dataset import AmpLoader
+from motionkit.features import compute_features, state_from_arrays
 from motionkit.robot import RobotSpec
 from trainer.config import DomainRandConfig, EnvConfig
 from trainer.env import LocomotionEnv, PhysicsError, build_model
@@ -222,8 +223,11 @@ def test_rsi_features_equal_packed_features(bhl, bhl_data):
     assert np.all(frames >= 0)
     # root moved to the origin, random heading: the heading-frame features are unchanged
     assert np.allclose(env._qpos[:, :2], 0.0)
-    feats = env._features(np.arange(6))
-    np.testing.assert_allclose(feats, ds.features[frames], atol=1e-6)
+    # positions are the dataset's; velocities restart (no earlier simulated state), the history is the dataset's
+    feats = env._features(np.arange(6), restart=True)
+    pos = ~env.feature_spec.velocity_columns()
+    np.testing.assert_allclose(feats[:, pos], ds.features[frames][:, pos], atol=1e-6)
+    np.testing.assert_array_equal(feats[:, ~pos], 0.0)
     # the whole window (t-2..t and the one-hot) is the dataset's window of that frame
     amp = env.amp_observation()
     rows = np.searchsorted(ds.window_frame, frames)
@@ -237,11 +241,18 @@ def test_amp_window_slides(bhl, bhl_data):
     env = make_env(bhl, n=2, ds=ds)
     env.reset()
     before = env.amp_hist.copy()
+    state_before = env._feat_prev.take(slice(None))
     _, _, _, _, _, info = env.step(torch.zeros(2, env.num_actions))
     D = env.feature_spec.dim
     amp = info["amp_obs"].numpy()
     np.testing.assert_allclose(amp[:, :2 * D], before[:, 1:].reshape(2, -1), atol=1e-5)  # oldest dropped
-    np.testing.assert_allclose(amp[:, 2 * D:3 * D], env._features(np.arange(2)), atol=1e-5)  # newest last
+    # newest last: velocities are the backward differences from the state before the step
+    fs = env.feature_spec
+    now = state_from_arrays(fs, env.model, env._qpos, env._xpos)
+    want = compute_features(now, fs, state_before, env.control_dt)
+    np.testing.assert_allclose(amp[:, 2 * D:3 * D], want, atol=1e-5)
+    vel = fs.layout.group("joint_vel").slice
+    np.testing.assert_allclose(want[:, vel], (now.joint_pos - state_before.joint_pos) / env.control_dt, atol=1e-12)
 
 
 # --------------------------------------------------------------------------- domain randomization

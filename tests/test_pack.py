@@ -20,7 +20,7 @@ from motionkit import cli
 from motionkit.clip import RobotClip, write_clip
 from motionkit.dataset import AmpLoader, read_dataset
 from motionkit.errors import ConfigError, MotionkitError, SchemaError
-from motionkit.features import FEATURES, amp_observation, features_from_mjdata
+from motionkit.features import FEATURES, amp_observation, sequence_features, state_from_qpos
 from motionkit.manifest import Manifest
 from motionkit.pack import DatasetSpec, noise_velocities, pack, resolve_skills
 from motionkit.paths import PROJECT_ROOT, raw_mocap_dir
@@ -169,7 +169,7 @@ def test_windows_are_three_frames_of_one_clip(world, plain):
     ds = read_dataset(world.out / "plain.h5")
     H, D = ds.history, ds.feature_dim
     assert H == 3
-    assert ds.num_windows == sum(int(n) - 2 for n in ds.clip_frames)
+    assert ds.num_windows == sum(int(n) - 3 for n in ds.clip_frames)  # windows end at t >= 3 (t-3 differenced)
     for w in range(ds.num_windows):
         t = int(ds.window_frame[w])
         frames = [t - 2, t - 1, t]
@@ -177,15 +177,15 @@ def test_windows_are_three_frames_of_one_clip(world, plain):
         assert int(ds.frame_clip[t]) == int(ds.window_clip[w])
         expect = np.concatenate([ds.features[f] for f in frames]).astype(np.float32)
         np.testing.assert_array_equal(ds.windows[w, : H * D], expect)
-    # the first window of every clip starts at the clip's first frame
+    # the first window of every clip starts at the clip's second frame (the first has no predecessor)
     first = ds.window_frame[np.r_[0, np.flatnonzero(np.diff(ds.window_clip)) + 1]]
-    np.testing.assert_array_equal(first, ds.clip_offsets + 2)
+    np.testing.assert_array_equal(first, ds.clip_offsets + 3)
     # the features of a frame are those of the clip it came from
     c = world.clips[MAIN]["walk_b"]
     k = ds.clip_names.index("walk_b")
     rows = ds.features[ds.clip_offsets[k] : ds.clip_offsets[k] + ds.clip_frames[k]]
-    np.testing.assert_array_equal(rows[:, ds.layout.group("feet_pos_local").slice],
-                                  c.feet_pos_local.reshape(len(c.qpos), -1))
+    np.testing.assert_allclose(rows[:, ds.layout.group("feet_pos_local").slice],
+                               c.feet_pos_local.reshape(len(c.qpos), -1), rtol=0, atol=1e-12)
     np.testing.assert_array_equal(ds.qpos[ds.clip_offsets[k] : ds.clip_offsets[k] + ds.clip_frames[k]], c.qpos)
 
 
@@ -198,7 +198,7 @@ def test_one_hot_matches_the_spec(plain):
     assert ds.obs_dim == hd + 2 and ds.windows.shape[1] == ds.obs_dim
     np.testing.assert_array_equal(ds.windows[:, hd:], np.eye(2, dtype=np.float32)[ds.window_skill])
     np.testing.assert_array_equal(ds.window_skill, ds.clip_skill[ds.window_clip])
-    assert list(ds.skill_window_count) == [34 + 34, ds.clip_frames[2] - 2]
+    assert list(ds.skill_window_count) == [33 + 33, ds.clip_frames[2] - 3]
 
 
 def test_skills_by_label_and_without_one_hot(world, plain):
@@ -224,13 +224,26 @@ def test_noise_columns_are_gaussian_and_nothing_else_changes(world, plain, noisy
     mask = np.zeros(noisy.feature_dim, dtype=bool)
     mask[pos] = mask[vel] = True
     np.testing.assert_array_equal(noisy.noise_columns, mask)
-    # every other column bit for bit as without noise; so are the reference states
-    np.testing.assert_array_equal(noisy.features[:, ~mask], plain.features[:, ~mask])
-    np.testing.assert_array_equal(noisy.qpos, plain.qpos)
-    np.testing.assert_array_equal(noisy.qvel, plain.qvel)
+    # the feet do not depend on the waist and wrists: bit for bit as without noise; the hands follow the
+    # substituted joints by forward kinematics (they differ, and equal FK of the stored reference states)
+    feet = noisy.layout.group("feet_pos_local").slice
+    np.testing.assert_array_equal(noisy.features[:, feet], plain.features[:, feet])
+    hands = noisy.layout.group("hands_pos_local").slice
+    assert np.abs(noisy.features[:, hands] - plain.features[:, hands]).max() > 1e-3
+    model = spec.model
+    fs = _fspec(spec, noisy)
+    for k in range(noisy.num_clips):
+        sl = slice(noisy.clip_offsets[k], noisy.clip_offsets[k] + noisy.clip_frames[k])
+        rows = sequence_features(state_from_qpos(model, fs, noisy.qpos[sl]), fs, 1.0 / 30.0)
+        np.testing.assert_allclose(noisy.features[sl], rows, rtol=0, atol=1e-12)
+    # the reference states carry the noise too (RSI starts where the discriminator's data is), nothing else
+    qn, dn = spec.qpos_indices(joints), spec.dof_indices(joints)
+    other_q = np.setdiff1d(np.arange(noisy.qpos.shape[1]), qn)
+    other_d = np.setdiff1d(np.arange(noisy.qvel.shape[1]), dn)
+    np.testing.assert_array_equal(noisy.qpos[:, other_q], plain.qpos[:, other_q])
+    np.testing.assert_array_equal(noisy.qvel[:, other_d], plain.qvel[:, other_d])
+    np.testing.assert_array_equal(noisy.qpos[:, qn], noisy.features[:, pos])
     hd = noisy.history * noisy.feature_dim
-    wmask = np.concatenate([np.tile(mask, noisy.history), np.zeros(noisy.one_hot_width, dtype=bool)])
-    np.testing.assert_array_equal(noisy.windows[:, ~wmask], plain.windows[:, ~wmask])
     np.testing.assert_array_equal(noisy.windows[:, hd:], plain.windows[:, hd:])
     # positions ~ N(0, 0.05^2)
     x = noisy.features[:, pos]
@@ -238,13 +251,17 @@ def test_noise_columns_are_gaussian_and_nothing_else_changes(world, plain, noisy
     assert abs(x.mean()) < 4 * 0.05 / np.sqrt(n)
     assert abs(x.std() / 0.05 - 1) < 0.08
     assert not np.allclose(x, plain.features[:, pos])
-    # velocities: central differences of the noise positions at 30 Hz, clip by clip (not zeros)
+    # velocities: backward differences of the noise positions at 30 Hz, clip by clip (the features' operator),
+    # in the features and in the reference states' qvel
     for k in range(noisy.num_clips):
         sl = slice(noisy.clip_offsets[k], noisy.clip_offsets[k] + noisy.clip_frames[k])
         np.testing.assert_allclose(noisy.features[sl][:, vel], noise_velocities(noisy.features[sl][:, pos], 30.0),
                                    rtol=0, atol=1e-12)
+        np.testing.assert_allclose(noisy.features[sl][1:, vel], np.diff(noisy.qpos[sl][:, qn], axis=0) * 30.0,
+                                   rtol=0, atol=1e-9)
+        np.testing.assert_allclose(noisy.qvel[sl][:, dn], noisy.features[sl][:, vel], rtol=0, atol=1e-12)
     v = noisy.features[:, vel]
-    assert 0.5 * 0.05 * 30 / np.sqrt(2) < v.std() < 1.5 * 0.05 * 30 / np.sqrt(2)
+    assert 0.7 * 0.05 * 30 * np.sqrt(2) < v.std() < 1.3 * 0.05 * 30 * np.sqrt(2)  # i.i.d. draws: sqrt(2) sigma fps
     assert noisy.noise["sigma"] == 0.05 and noisy.noise["joints"] == joints
     # the same seed gives the same dataset
     again = pack(world.spec(name="noisy2", noise=NOISE), world.out / "noisy2.h5").dataset
@@ -363,35 +380,33 @@ def _all_features(spec: RobotSpec) -> list[str]:
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
-def test_env_features_from_mujoco_equal_the_packed_rows(world, robot):
-    """The parity test: a frame's state put into MuJoCo (scene model, mj_forward) gives the packed row."""
+def test_kinematic_replay_through_the_env_reproduces_the_packed_windows(world, robot):
+    """The parity test: a packed clip replayed kinematically through the environment's own feature path
+    (LocomotionEnv.set_state, one frame a control step) gives every packed window of the clip to 1e-6."""
+    from trainer.config import EnvConfig
+    from trainer.env import LocomotionEnv
+
     spec = world.specs[robot]
     ds = pack(world.spec(robot, name=f"parity_{robot}", features=_all_features(spec),
                          skills='[[skill]]\nname = "walk"\nclips = ["walk_a", "walk_b"]\n'),
               world.out / f"parity_{robot}.h5").dataset
     assert ds.joints == list(spec.actuated_joints)
     assert not set(spec.passive_joints) & set(ds.layout.group("joint_pos").columns)
-    model = mujoco.MjModel.from_xml_path(str(spec.scene_file))  # what an environment simulates
-    frames = [2, 17, ds.num_frames - 1]
-    datas = []
-    for t in frames:
-        d = mujoco.MjData(model)
-        d.qpos[:] = ds.qpos[t]
-        d.qvel[:] = ds.qvel[t]
-        mujoco.mj_forward(model, d)
-        datas.append(d)
-    rows = features_from_mjdata(model, datas, _fspec(spec, ds), forward=False)
-    np.testing.assert_allclose(rows, ds.features[frames], rtol=0, atol=1e-9)
-    # the env's AMP observation of frames t-2..t equals the packed window
-    w = int(np.flatnonzero(ds.window_frame == frames[1])[0])
-    hist = []
-    for t in (frames[1] - 2, frames[1] - 1, frames[1]):
-        d = mujoco.MjData(model)
-        d.qpos[:] = ds.qpos[t]
-        d.qvel[:] = ds.qvel[t]
-        hist.append(features_from_mjdata(model, d, _fspec(spec, ds))[0])
-    obs = amp_observation(np.array(hist)[None], ds.window_skill[w], ds.num_skills).astype(np.float32)
-    np.testing.assert_allclose(obs[0], ds.windows[w], rtol=0, atol=1e-6)
+    env = LocomotionEnv(spec, EnvConfig(num_envs=1, rsi_prob=0.0, threads=1), features=ds.layout.names,
+                        amp_history=ds.history, num_skills=ds.num_skills, reference=AmpLoader(ds, seed=0))
+    assert env.control_dt == pytest.approx(1.0 / ds.fps)
+    for k in range(ds.num_clips):
+        sl = slice(int(ds.clip_offsets[k]), int(ds.clip_offsets[k] + ds.clip_frames[k]))
+        qpos, qvel = env._dataset_qpos(ds.qpos[sl], ds.qvel[sl])
+        env.skill[0] = int(ds.clip_skill[k])
+        compared = 0
+        for t in range(qpos.shape[0]):
+            env.set_state([0], qpos[t:t + 1], qvel[t:t + 1], continue_history=t > 0)
+            w = np.flatnonzero(ds.window_frame == sl.start + t)
+            if len(w):
+                np.testing.assert_allclose(env.amp_observation()[0], ds.windows[int(w[0])], rtol=0, atol=1e-6)
+                compared += 1
+        assert compared == ds.clip_frames[k] - ds.history
 
 
 def _fspec(spec: RobotSpec, ds):

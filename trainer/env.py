@@ -353,7 +353,6 @@ class LocomotionEnv:
         # features
         self.feature_spec = FeatureSpec.build(rb, features if features is not None else default_features(rb))
         self.amp_history = int(amp_history)
-        self._feat_vel = "feet_vel" in self.feature_spec.needs
 
         # layout
         H, A = self.cfg.obs_history, self.num_actions
@@ -368,13 +367,11 @@ class LocomotionEnv:
 
         # simulation: the physics backend's live state arrays (numpy on the host or torch on the device)
         self.physics = ph = make_physics(backend, m, self.num_envs, threads=self.cfg.threads,
-                                         device=str(self.device), velocities=self._feat_vel,
+                                         device=str(self.device), velocities=False,
                                          randomized=self.dr is not None)
         self.xp = xp = ph.xp
         self._qpos, self._qvel, self._ctrl = ph.qpos, ph.qvel, ph.ctrl
         self._xpos = ph.xpos
-        self._cvel = ph.cvel if self._feat_vel else None
-        self._subtree_com = ph.subtree_com if self._feat_vel else None
         self._sensordata = ph.sensordata
         self._force = ph.actuator_force
         if backend != "mujoco":
@@ -424,6 +421,7 @@ class LocomotionEnv:
         self.pol_hist = xp.zeros((N, H, pf), dtype=f, device=dev)
         self.val_hist = xp.zeros((N, H, vf), dtype=f, device=dev)
         self.amp_hist = xp.zeros((N, self.amp_history, self.feature_spec.dim), dtype=f, device=dev)
+        self._feat_prev = None  # FeatureState of every env one control step ago (set at the first reset)
         self.always_terminal_value_obs = False  # info["terminal_value_obs"] only when some env timed out
         # info["regularization"] and info["air_time_at_touchdown"] (inputs of the optional reward extras,
         # train.reg_weights / train.w_air_time) only when asked for: the Trainer sets it when they are on
@@ -647,14 +645,19 @@ class LocomotionEnv:
                 "feet": xp.asarray(sd[:, self._sensor["contact_feet"]], copy=True)}
 
     # ------------------------------------------------------------------ observations
-    def _features(self, ids: np.ndarray) -> np.ndarray:
+    def _features(self, ids: Any, restart: bool = False) -> Any:
+        """Discriminator features of envs ``ids`` at the current state; velocities are the backward
+        differences from the state of the previous control step (:mod:`motionkit.features`), which is
+        then replaced by the current one. ``restart``: the envs were just reset, the previous state is
+        the current one (a robot at rest; an RSI reset takes its history from the dataset instead)."""
         fs = self.feature_spec
-        st = state_from_arrays(
-            fs, self.model, self._qpos[ids], self._qvel[ids], self._xpos[ids],
-            None if self._cvel is None else self._cvel[ids],
-            None if self._subtree_com is None else self._subtree_com[ids],
-        )
-        return compute_features(st, fs)
+        st = state_from_arrays(fs, self.model, self._qpos[ids], self._xpos[ids])
+        if self._feat_prev is None:
+            self._feat_prev = st.take(slice(None))
+        prev = st if restart else self._feat_prev.take(ids)
+        feats = compute_features(st, fs, prev, self.control_dt)
+        self._feat_prev.assign(ids, st)
+        return feats
 
     def _frames(self, ids: np.ndarray | slice, quat: np.ndarray, noise: bool,
                 yaw: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -977,7 +980,7 @@ class LocomotionEnv:
         self._ctrl[ids] = target
         self.physics.forward(ids, rebaseline=True)
 
-        feats = self._features(ids)
+        feats = self._features(ids, restart=True)
         hist = xp.zeros((n, self.amp_history, feats.shape[1]), dtype=feats.dtype, device=self.physics.device) \
             + feats[:, None]
         if ref is not None:
@@ -1002,14 +1005,26 @@ class LocomotionEnv:
         ids = self._like(np.asarray(ids, dtype=np.int64))
         self._reset_envs(ids, self._like(np.full(len(ids), bool(rsi))))
 
-    def set_state(self, ids: Sequence[int], qpos: np.ndarray, qvel: np.ndarray | None = None) -> None:
-        """Overwrite the state of ``ids`` (this model's layout) and recompute derived quantities and histories."""
+    def set_state(self, ids: Sequence[int], qpos: np.ndarray, qvel: np.ndarray | None = None,
+                  continue_history: bool = False) -> None:
+        """Overwrite the state of ``ids`` (this model's layout) and recompute derived quantities and histories.
+
+        By default the histories restart at the new state (its velocity features 0, as for a robot at rest);
+        ``continue_history`` treats the new state as the next control step instead: its features, with
+        velocities differenced from the previous state, are shifted into the AMP history as
+        :meth:`step` does (a kinematic replay through the environment's own feature path).
+        """
         ids = self._like(np.asarray(ids, dtype=np.int64))
         self._qpos[ids] = self._like(qpos, float)
         self._qvel[ids] = 0.0 if qvel is None else self._like(qvel, float)
         self.physics.forward(ids)
-        feats = self._features(ids)
-        self.amp_hist[ids] = feats[:, None]
+        feats = self._features(ids, restart=not continue_history)
+        if continue_history:
+            hist = self.amp_hist[ids]
+            _shift_in(hist, feats)
+            self.amp_hist[ids] = hist
+        else:
+            self.amp_hist[ids] = feats[:, None]
         a = self.root_qpos
         pol, val = self._frames(ids, X.normalize(self._qpos[ids, a + 3:a + 7]), noise=False)
         self.pol_hist[ids] = pol[:, None]

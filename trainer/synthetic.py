@@ -19,7 +19,7 @@ import numpy as np
 
 from motionkit.dataset import AmpDataset, write_dataset
 from trainer.env import default_features
-from motionkit.features import FeatureSpec, amp_observation, compute_features, state_from_mjdata
+from motionkit.features import FeatureSpec, amp_observation, sequence_features, state_from_qpos
 from motionkit.robot import RobotSpec
 
 
@@ -45,7 +45,6 @@ def synthetic_dataset(
     lo_hi = rb.joint_limits(rb.actuated_joints)
     rows, qposs, qvels, fclip, findex, wins, wframe, wclip, wskill = [], [], [], [], [], [], [], [], []
     contacts = []
-    feet_b = [m.body(rb.feet[side].body).id for side in ("left", "right")]
     offset = 0
     for sid, _ in enumerate(skills):
         t = np.arange(frames) / fps
@@ -59,19 +58,11 @@ def synthetic_dataset(
         for k in range(frames):
             a, b = max(k - 1, 0), min(k + 1, frames - 1)
             mujoco.mj_differentiatePos(m, qvel[k], (b - a) / fps, qpos[a], qpos[b])
-        datas = []
-        for k in range(frames):
-            d = mujoco.MjData(m)
-            d.qpos[:] = qpos[k]
-            d.qvel[:] = qvel[k]
-            datas.append(d)
-        feet_z = np.empty((frames, 2))
-        for k, d in enumerate(datas):
-            mujoco.mj_kinematics(m, d)
-            feet_z[k] = d.xpos[feet_b, 2]
+        st = state_from_qpos(m, fs, qpos)
+        feet_z = st.feet_pos[:, :, 2]
         contacts.append(feet_z <= feet_z.min(axis=1, keepdims=True) + 0.02)
-        x = compute_features(state_from_mjdata(m, datas, fs), fs)
-        tt = np.arange(history - 1, frames)
+        x = sequence_features(st, fs, 1.0 / fps)
+        tt = np.arange(history, frames)  # windows end at t >= history: row 0 has no velocity of its own
         hist = x[tt[:, None] + np.arange(-history + 1, 1)[None, :]]
         wins.append(amp_observation(hist, sid, len(skills)).astype(np.float32))
         wframe.append(offset + tt)
@@ -84,7 +75,7 @@ def synthetic_dataset(
         findex.append(np.arange(frames))
         offset += frames
     features_all = np.concatenate(rows)
-    count = np.full(len(skills), frames - history + 1)
+    count = np.full(len(skills), frames - history)
     S = len(skills)
     ds = AmpDataset(
         name=f"synthetic_{rb.name}", description="synthetic sinusoids for tests", robot=rb.name, fps=fps,
