@@ -95,7 +95,7 @@ class IKSettings:
     # and a second pass re-solves every frame from it, with the posture task pulling toward it
     # at refine_weight. Removes frame-level jitter of redundant joints without sliding the feet.
     smooth_hz: float = 6.0
-    refine_weight: float = 1.0
+    refine_weight: float = 5.0
     refine_iterations: int = 1
     damping: float = 1e-3
     iterations: int = 2  # QP steps a frame at least
@@ -103,6 +103,9 @@ class IKSettings:
     step_tolerance: float = 0.01  # rad (max |dq| of a step) below which a frame counts as converged
     first_frame_iterations: int = 60
     swing_orientation_factor: float = 0.05  # foot orientation weight multiplier while the foot is in the air
+    # foot position weight multiplier while the foot is in contact: planted feet hold their place
+    # against the posture pull (the refine pass's smoothed reference above all)
+    stance_position_factor: float = 5.0
     max_foot_pitch: float = 0.7  # rad, foot pitch targets (relative to flat) are clamped to +-this
     swing_clearance: float = 0.01  # m, lowest target height of a foot in the air
     # body pairs [[a, b], ...] that solvers with collision avoidance (placo) keep apart
@@ -239,7 +242,7 @@ class RobotSpec:
                         raise ConfigError(f"target '{t.name}': limb and relative_to exclude each other", toml_path)
             known = {"posture_weight", "posture_weights", "smooth_hz", "refine_weight", "refine_iterations", "damping", "iterations", "max_iterations", "step_tolerance",
                      "first_frame_iterations",
-                     "swing_orientation_factor", "max_foot_pitch", "swing_clearance", "self_collision_pairs"}
+                     "swing_orientation_factor", "stance_position_factor", "max_foot_pitch", "swing_clearance", "self_collision_pairs"}
             bad = set(ikr) - known
             if bad:
                 raise ConfigError(f"[ik]: unknown keys {sorted(bad)}", toml_path)

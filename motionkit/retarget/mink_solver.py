@@ -103,6 +103,8 @@ class MinkSolver:
         self.max_dq = self.vmax * dt
         se3 = np.empty(7)
         weights = {t.name: t.orientation_weight for t in spec.ik.targets}
+        pweights = {t.name: t.position_weight for t in spec.ik.targets}
+        pscale = targets.position_scale
         nominal = spec.nominal_qpos(m)
         base_cost = posture_costs(spec, m)
         if reference is not None:
@@ -115,6 +117,9 @@ class MinkSolver:
                 if name in targets.orientation_scale:
                     # Swing feet: relax the orientation (a rigid foot cannot copy the toe break).
                     task.set_orientation_cost(weights[name] * targets.orientation_scale[name][t])
+                if name in pscale:
+                    # Planted feet: hold their place against the posture (reference) pull.
+                    task.set_position_cost(pweights[name] * pscale[name][t])
             if reference is not None:
                 conf.update(reference[t])
                 self.posture.set_target(reference[t])
@@ -139,6 +144,8 @@ class MinkSolver:
             qpos[t] = conf.q
             if progress is not None:
                 progress(1)
+        for name in pscale:
+            self.tasks[name].set_position_cost(pweights[name])
         if reference is not None:
             self.posture.set_cost(base_cost)
             self.posture.set_target(nominal)

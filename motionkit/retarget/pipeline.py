@@ -131,9 +131,11 @@ def finish_clip(
     foot_z += off[:, None]
     for arr in (feet, hands, site_pos):
         arr[..., 2] += off.reshape((-1,) + (1,) * (arr.ndim - 2))
-    # A foot the human had in the air that ends slow and on the floor is touching it.
+    # A foot the human had in the air that ends slow and on the floor is touching it; a foot the
+    # human had down that is clearly off the floor (the robot's trailing foot lifts a frame early
+    # while its leading foot lands) is not.
     speed = np.linalg.norm(np.gradient(feet[..., :2], 1.0 / targets.fps, axis=0), axis=-1) if T > 1 else 0 * foot_z
-    contact = targets.contact | ((foot_z < 2e-3) & (speed < 0.3))
+    contact = (targets.contact & (foot_z < post.CONTACT_LIFT_HEIGHT)) | ((foot_z < post.CONTACT_TOUCH_HEIGHT) & (speed < 0.3))
     resid, resid_rot = target_residuals(spec, site_pos, site_mat, targets)
 
     qvel = post.qvel_from_qpos(m, qpos, targets.fps)

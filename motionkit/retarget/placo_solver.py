@@ -224,6 +224,7 @@ class PlacoSolver:
         self.rel_pos: dict[str, Any] = {}
         self.rel_rot: dict[str, Any] = {}
         self.rot_weight: dict[str, float] = {}
+        self.pos_weight: dict[str, float] = {}
         for t in ik.targets:
             site = frame[t.site]
             if t.relative_to is None:
@@ -231,6 +232,7 @@ class PlacoSolver:
                     task = solver.add_position_task(site, np.zeros(3))
                     task.configure(f"{t.name}_pos", "soft", t.position_weight**2)
                     self.pos_tasks[t.name] = task
+                    self.pos_weight[t.name] = t.position_weight
                 if t.orientation_weight > 0:
                     task = solver.add_orientation_task(site, np.eye(3))
                     task.configure(f"{t.name}_rot", "soft", t.orientation_weight**2)
@@ -398,6 +400,7 @@ class PlacoSolver:
         pos = {n: np.ascontiguousarray(targets.pos[n]) for n in targets.pos}
         rot = {n: np.stack([_quat_mat(x) for x in targets.quat[n]]) for n in set(self.rot_tasks) | set(self.rel_rot)}
         oscale = {n: targets.orientation_scale[n] for n in self.rot_tasks if n in targets.orientation_scale}
+        pscale = {n: targets.position_scale[n] for n in self.pos_tasks if n in targets.position_scale}
         if reference is not None:
             w = float(getattr(ik, "refine_weight", 1.0)) ** 2
             for task, name, _ in self.posture:
@@ -407,6 +410,8 @@ class PlacoSolver:
             for t in range(T):
                 for n, task in self.pos_tasks.items():
                     task.target_world = pos[n][t]
+                    if n in pscale:
+                        task.configure(f"{n}_pos", "soft", (self.pos_weight[n] * pscale[n][t]) ** 2)
                 for n, task in self.rot_tasks.items():
                     task.R_world_frame = rot[n][t]
                     if n in oscale:
@@ -455,6 +460,8 @@ class PlacoSolver:
                 if progress is not None:
                     progress(1)
         finally:
+            for n in pscale:
+                self.pos_tasks[n].configure(f"{n}_pos", "soft", self.pos_weight[n] ** 2)
             if reference is not None:
                 for task, name, w in self.posture:
                     task.configure(name, "soft", w)

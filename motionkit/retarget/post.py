@@ -11,6 +11,12 @@ import numpy as np
 
 from motionkit import rotations as R
 
+# Robot-side contact labels (pipeline.finish_clip): a foot the human has in the air counts as in
+# contact below CONTACT_TOUCH_HEIGHT (and slow); a foot the human has down stops counting above
+# CONTACT_LIFT_HEIGHT (m, lowest sole point above the floor).
+CONTACT_TOUCH_HEIGHT = 0.002
+CONTACT_LIFT_HEIGHT = 0.005
+
 
 def num_resampled(T: int, fps_in: float, fps_out: float) -> int:
     """Output frame count covering the same duration: frames at k / fps_out <= (T-1) / fps_in."""

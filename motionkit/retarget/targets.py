@@ -150,16 +150,21 @@ def detect_contacts(heights: list[np.ndarray], points: list[np.ndarray], fps: fl
     return _runs_filter(flags, p.min_frames)
 
 
-def _robust_foot_yaw(v: np.ndarray, pelvis_yaw: np.ndarray, min_horizontal: float = 0.5) -> np.ndarray:
+def _robust_foot_yaw(v: np.ndarray, pelvis_yaw: np.ndarray, min_horizontal: float = 0.5,
+                     max_relative: float = np.radians(60.0)) -> np.ndarray:
     """Foot heading from the ankle->toe vector ``v`` (T, 3).
 
     When the foot points steeply down (push-off, swing) its horizontal part is
-    short and its yaw meaningless; there the foot's yaw relative to the pelvis
-    is interpolated from the neighbouring well-defined frames.
+    short and its yaw meaningless, and once the vector tips past the vertical
+    (the toe behind the ankle) its yaw is off by half a turn: frames whose
+    horizontal part is short or whose heading is more than ``max_relative``
+    from the pelvis heading are not used; there the foot's yaw relative to the
+    pelvis is interpolated from the neighbouring well-defined frames.
     """
     horiz = np.linalg.norm(v[:, :2], axis=-1)
-    ok = horiz > min_horizontal * np.linalg.norm(v, axis=-1).clip(1e-9)
-    rel = np.arctan2(np.sin(np.arctan2(v[:, 1], v[:, 0]) - pelvis_yaw), np.cos(np.arctan2(v[:, 1], v[:, 0]) - pelvis_yaw))
+    raw = np.arctan2(v[:, 1], v[:, 0])
+    rel = np.arctan2(np.sin(raw - pelvis_yaw), np.cos(raw - pelvis_yaw))
+    ok = (horiz > min_horizontal * np.linalg.norm(v, axis=-1).clip(1e-9)) & (np.abs(rel) < max_relative)
     if ok.any() and not ok.all():
         idx = np.flatnonzero(ok)
         rel = np.interp(np.arange(len(rel)), idx, np.unwrap(rel[idx]))
@@ -224,7 +229,10 @@ def prepare_human(keypoints, contact: ContactParams = ContactParams(), filter_hz
         a, t = P[f"{s}_ankle"], P[f"{s}_toe"]
         v = t - a
         foot_yaw = _robust_foot_yaw(v, R.yaw_of_matrix(frames["pelvis"]))
-        pitch = np.arctan2(-v[:, 2], np.linalg.norm(v[:, :2], axis=-1))
+        # Pitch in the foot's vertical plane, signed along its heading: it keeps growing (past
+        # 90 degrees from the horizontal) when the toe swings behind the ankle.
+        along = v[:, 0] * np.cos(foot_yaw) + v[:, 1] * np.sin(foot_yaw)
+        pitch = np.arctan2(-v[:, 2], along)
         height = np.maximum(np.minimum(a[:, 2] - ankle_stance[s], t[:, 2] - toe_stance[s]), 0.0)
         centre = 0.5 * (a[:, :2] + t[:, :2])
         c = detect_contacts([a[:, 2] - ankle_stance[s], t[:, 2] - toe_stance[s]], [a[:, :2], t[:, :2]], fps, contact)
@@ -266,6 +274,9 @@ class RobotGeometry:
     limb: dict[str, tuple[float, float, np.ndarray, np.ndarray]] = field(default_factory=dict)
     # foot target name -> lateral offset (m) of its site from the pelvis target's site at the nominal pose
     foot_lateral: dict[str, float] = field(default_factory=dict)
+    # limb targets: name -> offsets (m) of root -> middle and middle -> end along the middle joint's
+    # hinge axis (a thigh that steps out sideways, as on G1 and BHL, puts the knee beside the hip-ankle line)
+    limb_offset: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     @classmethod
     def measure(cls, spec: RobotSpec) -> "RobotGeometry":
@@ -319,6 +330,7 @@ class RobotGeometry:
                     in_root = dn.site_xmat[rs].reshape(3, 3).T @ (dn.xpos[m.body(root_b).id] - dn.site_xpos[rs])
                     in_end = dn.site_xmat[es].reshape(3, 3).T @ (dn.xpos[m.body(end_b).id] - dn.site_xpos[es])
                     geom.limb[t.name] = (upper, lower, in_root, in_end)
+                    geom.limb_offset[t.name] = _limb_offsets(m, dn, t.body, root_b, end_b, rs)
                 if t.relative_to is None:
                     continue
                 assert t.robot_anchor is not None
@@ -327,6 +339,24 @@ class RobotGeometry:
                 Rp = dn.site_xmat[parent_site].reshape(3, 3)
                 geom.anchor_offset[t.name] = Rp.T @ (dn.xpos[m.body(t.robot_anchor).id] - dn.site_xpos[parent_site])
         return geom
+
+
+def _limb_offsets(m: mujoco.MjModel, d: mujoco.MjData, mid: str, root: str, end: str,
+                  root_site: int) -> tuple[float, float]:
+    """Offsets of root -> middle and middle -> end bodies along the middle body's hinge axis
+    at the pose in ``d``, the axis signed like (forward x down) of the root target's frame
+    (so the offset is positive outward on a left leg). (0, 0) when the body has no hinge."""
+    b = m.body(mid).id
+    hinge = [j for j in range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b])
+             if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE] if m.body_jntnum[b] > 0 else []
+    if not hinge:
+        return 0.0, 0.0
+    axis = d.xaxis[hinge[0]].copy()
+    Rr = d.site_xmat[root_site].reshape(3, 3)
+    pr, pm, pe = (d.xpos[m.body(n).id] for n in (root, mid, end))
+    if np.dot(axis, np.cross(Rr[:, 0], pe - pr)) < 0:
+        axis = -axis
+    return float(np.dot(pm - pr, axis)), float(np.dot(pe - pm, axis))
 
 
 def _lowest_sole_z(spec: RobotSpec, m: mujoco.MjModel, d: mujoco.MjData, side: str) -> float:
@@ -349,6 +379,7 @@ class Targets:
     scale: float
     height_ratio: float
     orientation_scale: dict[str, np.ndarray] = field(default_factory=dict)  # (T,) weight multipliers
+    position_scale: dict[str, np.ndarray] = field(default_factory=dict)  # (T,) weight multipliers
 
     @property
     def num_frames(self) -> int:
@@ -375,7 +406,6 @@ def _two_bone_target(h: HumanMotion, t: IKTarget, geom: RobotGeometry, pos: dict
     a = pos[root_t] + np.einsum("tij,j->ti", R.quat_to_matrix(rot[root_t]), in_root)
     b = pos[end_t] + np.einsum("tij,j->ti", R.quat_to_matrix(rot[end_t]), in_end)
     ab = b - a
-    d = np.clip(np.linalg.norm(ab, axis=-1), 1e-6, upper + lower - 1e-6)
     u = ab / np.linalg.norm(ab, axis=-1, keepdims=True).clip(1e-9)
     # Bending direction: the human middle joint's offset from its root-end line.
     anchor = KEYPOINT_PARENT[t.keypoint]
@@ -390,6 +420,21 @@ def _two_bone_target(h: HumanMotion, t: IKTarget, geom: RobotGeometry, pos: dict
     w = w + 0.02 * fwd
     w -= np.sum(w * u, axis=-1, keepdims=True) * u
     w /= np.linalg.norm(w, axis=-1, keepdims=True).clip(1e-9)
+    # The limb bends in the plane normal to the middle hinge: move root and end into that plane
+    # by their offsets along the hinge axis (normal to the bending direction and the limb line).
+    off_u, off_l = geom.limb_offset.get(t.name, (0.0, 0.0))
+    if off_u or off_l:
+        n = np.cross(w, u)
+        n /= np.linalg.norm(n, axis=-1, keepdims=True).clip(1e-9)
+        a = a + off_u * n
+        b = b - off_l * n
+        upper = float(np.sqrt(max(upper**2 - off_u**2, 1e-12)))
+        lower = float(np.sqrt(max(lower**2 - off_l**2, 1e-12)))
+        ab = b - a
+        u = ab / np.linalg.norm(ab, axis=-1, keepdims=True).clip(1e-9)
+        w -= np.sum(w * u, axis=-1, keepdims=True) * u
+        w /= np.linalg.norm(w, axis=-1, keepdims=True).clip(1e-9)
+    d = np.clip(np.linalg.norm(ab, axis=-1), 1e-6, upper + lower - 1e-6)
     along = (upper**2 - lower**2 + d**2) / (2 * d)
     across = np.sqrt(np.clip(upper**2 - along**2, 0.0, None))
     return a + along[:, None] * u + across[:, None] * w
@@ -472,10 +517,11 @@ def build_targets(h: HumanMotion, spec: RobotSpec, geom: RobotGeometry, fps: flo
         if n not in quat:
             quat[n] = np.tile([1.0, 0.0, 0.0, 0.0], (T, 1))
     contact = resample_linear(h.contact.astype(float), h.fps, fps) > 0.5
-    oscale = {}
+    oscale, pscale = {}, {}
     for t in spec.ik.targets:
         if t.keypoint in ("left_foot", "right_foot"):
             c = contact[:, SIDES.index(t.keypoint.split("_")[0])]
             oscale[t.name] = np.where(c, 1.0, spec.ik.swing_orientation_factor)
+            pscale[t.name] = np.where(c, spec.ik.stance_position_factor, 1.0)
     return Targets(fps=fps, names=list(by_name), pos=pos, quat=quat, contact=contact, scale=s, height_ratio=ratio,
-                   orientation_scale=oscale)
+                   orientation_scale=oscale, position_scale=pscale)
