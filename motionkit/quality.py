@@ -380,11 +380,36 @@ class GaitStats:
         return {f.name: _jsonable(getattr(self, f.name)) for f in fields(self)}
 
 
-def gait_statistics(contact: np.ndarray, fps: float) -> GaitStats:
-    """:class:`GaitStats` of ``contact`` ``(T, 2)`` booleans (left, right) sampled at ``fps``."""
+def lifted_contact(contact: np.ndarray, sole_height: np.ndarray, clearance: float) -> np.ndarray:
+    """Contact with a height hysteresis: an air phase of a foot counts only if its sole rose above
+    ``clearance`` (m) in it; shorter lifts (contact flicker of a foot that slides or vibrates on the
+    floor) are filled in as contact. ``contact``, ``sole_height``: ``(T, 2)``."""
+    c = np.array(contact, dtype=bool)
+    h = np.asarray(sole_height, dtype=float)
+    if h.shape != c.shape:
+        raise ValueError(f"sole_height must have the contact's shape {c.shape}, got {h.shape}")
+    for i in range(c.shape[1]):
+        for s, e in runs(~c[:, i]):
+            if not np.any(h[s:e, i] > clearance):
+                c[s:e, i] = True
+    return c
+
+
+def gait_statistics(contact: np.ndarray, fps: float, sole_height: np.ndarray | None = None,
+                    clearance: float | None = None) -> GaitStats:
+    """:class:`GaitStats` of ``contact`` ``(T, 2)`` booleans (left, right) sampled at ``fps``.
+
+    With ``sole_height`` ``(T, 2)`` (m, lowest sole point above the floor) and ``clearance`` (robot.toml
+    ``[gait] step_clearance``) a step counts only after the sole has lifted clear of the floor
+    (:func:`lifted_contact`); without them every contact onset is a touchdown.
+    """
     c = np.asarray(contact, dtype=bool)
     if c.ndim != 2 or c.shape[1] != 2 or len(c) == 0:
         raise ValueError(f"contact must be (T, 2) booleans, got shape {c.shape}")
+    if sole_height is not None:
+        if clearance is None:
+            raise ValueError("gait_statistics: sole_height needs a clearance")
+        c = lifted_contact(c, sole_height, clearance)
     onsets = np.sort(np.concatenate([np.flatnonzero(~c[:-1, i] & c[1:, i]) + 1 for i in range(2)]))
     cadence = float((onsets.size - 1) / ((onsets[-1] - onsets[0]) / fps) * 60.0) \
         if onsets.size >= 2 and onsets[-1] > onsets[0] else None
@@ -670,7 +695,7 @@ def evaluate_clip(
 
     # ---- gait
     intervals = {s: runs(contact[:, i]) for i, s in enumerate(SIDES)}
-    gait = gait_statistics(contact, fps)
+    gait = gait_statistics(contact, fps, sole_z, spec.step_clearance)
     duty = {s: gait.duty_factor[i] for i, s in enumerate(SIDES)}
     steps, cadence = gait.steps, gait.cadence
     if T > 1:

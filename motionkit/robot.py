@@ -23,6 +23,7 @@ from motionkit.errors import ConfigError
 _TOP_KEYS = {
     "name", "model", "scene", "root_body", "torso_body", "description",
     "joints", "groups", "nominal", "pd", "feet", "hands", "termination", "sim", "scale", "ik", "limits",
+    "gait",
 }
 _TARGET_KEYS = {
     "name", "body", "keypoint", "position_weight", "orientation_weight", "offset",
@@ -42,6 +43,23 @@ def _integrator(sim: dict[str, Any], toml_path: Path) -> str:
     if value not in INTEGRATORS:
         raise ConfigError(f"[sim] integrator must be one of {', '.join(INTEGRATORS)}, not {value!r}", toml_path)
     return str(value)
+
+
+# Gait measurement (motionkit.quality.gait_statistics): a touchdown counts as a step only after the
+# sole has risen this far above the floor since the foot left it, so contact flicker of a foot that
+# slides or vibrates on the floor is not a step. 2 cm: below the 3-8 cm swing lift of human-derived
+# walks on every robot, above the millimetre vibration of a shuffling or random policy.
+DEFAULT_STEP_CLEARANCE = 0.02
+
+
+def _step_clearance(gait: dict[str, Any], toml_path: Path) -> float:
+    bad = set(gait) - {"step_clearance"}
+    if bad:
+        raise ConfigError(f"[gait]: unknown keys {sorted(bad)}", toml_path)
+    v = gait.get("step_clearance", DEFAULT_STEP_CLEARANCE)
+    if not isinstance(v, (int, float)) or not 0.0 < float(v) < 0.5:
+        raise ConfigError(f"[gait] step_clearance must be a height in (0, 0.5) m, got {v!r}", toml_path)
+    return float(v)
 
 
 @dataclass(frozen=True)
@@ -148,6 +166,7 @@ class RobotSpec:
     timestep: float
     substeps: int
     integrator: str  # MuJoCo integrator of every simulation (robot.toml [sim] integrator; see INTEGRATORS)
+    step_clearance: float  # m, robot.toml [gait] step_clearance: a step counts once the sole rose this high
     scale: ScaleRule
     ik: IKSettings | None
     velocity_limit: dict[str, float] = field(default_factory=lambda: {"*": 20.0})
@@ -268,6 +287,7 @@ class RobotSpec:
             timestep=float(sim.get("timestep", 0.005)),
             substeps=int(sim.get("substeps", 6)),
             integrator=_integrator(sim, toml_path),
+            step_clearance=_step_clearance(raw.get("gait", {}), toml_path),
             scale=scale,
             ik=ik,
             velocity_limit=dict(raw.get("limits", {}).get("velocity", {"*": 20.0})),

@@ -213,9 +213,22 @@ def test_gait_metrics_against_constructed_contacts(runs):
     d, _ = runs
     ds = read_dataset(d / "bhl.h5")
     ref = reference_gait(ds)
+    import mujoco
+
+    from motionkit.retarget.pipeline import sole_heights
+    from motionkit.robot import RobotSpec
+
+    spec = RobotSpec.load(ds.robot)
+    data = mujoco.MjData(spec.model)
     for k, name in enumerate(ds.skill_names):
         (o, n), = [(o, n) for o, n, sk in zip(ds.clip_offsets, ds.clip_frames, ds.clip_skill) if sk == k]
-        expect = gait_statistics(ds.foot_contact[o:o + n], ds.fps)
+        sole = []
+        for q in ds.qpos[o:o + n]:
+            data.qpos[:] = q
+            mujoco.mj_kinematics(spec.model, data)
+            sole.append(sole_heights(spec, spec.model, data))
+        # steps with the sole-height hysteresis (robot.toml [gait] step_clearance)
+        expect = gait_statistics(ds.foot_contact[o:o + n], ds.fps, np.array(sole), spec.step_clearance)
         assert ref[name]["double_support"] == pytest.approx(expect.double_support)
         assert ref[name]["flight"] == pytest.approx(expect.flight)
 

@@ -247,12 +247,12 @@ def test_gait_metrics():
     phase = np.arange(n) % period
     contact = np.stack([phase < 20, phase >= 20], axis=1)
     rep = evaluate_clip(make_clip(spec, clean_qpos(spec, n), contact), spec)
-    assert rep.duty_factor == {"left": pytest.approx(0.5), "right": pytest.approx(0.5)}
-    # onsets every 20 frames at 30 fps: 90 steps/min
-    assert rep.cadence == pytest.approx(90.0)
     assert rep.contact_intervals["left"] == [[0, 20], [40, 60], [80, 100]]
     assert rep.contact_intervals["right"] == [[20, 40], [60, 80], [100, 120]]
-    assert rep.steps == 5
+    # the soles of this static pose never leave the floor: the flagged "air" phases are contact flicker,
+    # not steps (height hysteresis, robot.toml [gait] step_clearance)
+    assert rep.steps == 0 and rep.cadence is None
+    assert rep.duty_factor == {"left": pytest.approx(1.0), "right": pytest.approx(1.0)}
 
 
 @needs_robot
@@ -440,3 +440,78 @@ def test_gait_statistics_on_a_constructed_walk():
     assert s.steps == 0 and s.cadence is None and s.stance_s is None and s.swing_s is None
     with pytest.raises(ValueError):
         gait_statistics(np.ones((5, 3), dtype=bool), fps)
+
+
+def test_step_hysteresis_counts_only_lifted_feet():
+    """A touchdown is a step only when the sole rose above the clearance since lift-off."""
+    from motionkit.quality import gait_statistics
+
+    fps, period, T, clear = 30.0, 30, 300, 0.02
+    t = np.arange(T)
+    left = (t % period) < 18
+    right = ((t + 15) % period) < 18
+    c = np.stack([left, right], axis=1)
+
+    def swing_height(flags: np.ndarray, peak: float) -> np.ndarray:  # a sine arc over each air phase
+        h = np.zeros(len(flags))
+        edges = np.flatnonzero(np.diff(np.concatenate([[1], flags.astype(int), [1]])))
+        for a, b in zip(edges[::2], edges[1::2]):
+            h[a:b] = peak * np.sin(np.pi * (np.arange(a, b) - a + 1) / (b - a + 1))
+        return h
+
+    walk_h = np.stack([swing_height(left, 0.06), swing_height(right, 0.06)], axis=1)
+    g = gait_statistics(c, fps, walk_h, clear)  # a real walk: the same as without heights
+    assert g.cadence == pytest.approx(120.0) and g.stance_s == pytest.approx(0.6) and g.swing_s == pytest.approx(0.4)
+    # the same contact pattern from a shuffle whose soles rise 5 mm: no steps, constant support
+    shuffle = gait_statistics(c, fps, walk_h * (0.005 / 0.06), clear)
+    assert shuffle.steps == 0 and shuffle.cadence is None and shuffle.duty_factor == (1.0, 1.0)
+    # a hop with 4 cm flights counts; mixed: every other swing lifts, half the cadence
+    hop = (t % 10) < 4
+    h = gait_statistics(np.stack([hop, hop], axis=1), fps, np.stack([swing_height(hop, 0.04)] * 2, axis=1), clear)
+    assert h.steps == 2 * (T // 10 - 1) and h.flight == pytest.approx(0.6)
+    mixed = walk_h.copy()
+    mixed[(t // period) % 2 == 1] *= 0.1
+    m = gait_statistics(c, fps, mixed, clear)
+    assert m.cadence == pytest.approx(60.0, rel=0.1)
+    # flicker of 30 Hz contact flags while standing (the random-policy failure): no steps
+    rng = np.random.default_rng(0)
+    flicker = rng.random((T, 2)) < 0.7
+    raw = gait_statistics(flicker, fps)
+    assert raw.cadence is not None and raw.cadence > 300  # what counting contact onsets reports
+    stand = gait_statistics(flicker, fps, rng.uniform(0.0, 0.004, (T, 2)), clear)
+    assert stand.steps == 0 and stand.cadence is None
+    with pytest.raises(ValueError):
+        gait_statistics(c, fps, walk_h[:, :1], clear)
+
+
+@needs_robot
+def test_random_policy_is_not_a_gait():
+    """Random actions on BHL for 5 s: contact onsets look like 300+ steps a minute; with the hysteresis
+    the soles never lift clear of the floor often enough to make a gait."""
+    import torch
+
+    from motionkit.quality import gait_statistics
+    from trainer.config import EnvConfig
+    from trainer.env import LocomotionEnv
+
+    spec = RobotSpec.load("bhl")
+    env = LocomotionEnv(spec, EnvConfig(num_envs=8, rsi_prob=0.0, threads=1), seed=0)
+    env.reset()
+    gen = torch.Generator().manual_seed(0)
+    contact, height, end = [], [], np.full(8, 150)
+    for k in range(150):
+        _, _, _, dones, _, _ = env.step(torch.randn(8, env.num_actions, generator=gen) * 0.5)
+        end[(end == 150) & dones.numpy()] = k  # each env's first fall: the frames before it are used
+        contact.append(env.contact_flags()["feet"] > 0)
+        height.append(env.sole_heights())
+    fps = 1.0 / env.control_dt
+    contact, height = np.array(contact), np.array(height)
+    used = np.flatnonzero(end >= 30)
+    assert len(used) >= 4
+    raw_cadence = []
+    for i in used:
+        c, h = contact[:end[i], i], height[:end[i], i]
+        raw_cadence.append(gait_statistics(c, fps).cadence or 0.0)
+        lifted = gait_statistics(c, fps, h, spec.step_clearance)
+        assert lifted.cadence is None or lifted.cadence < 60.0, (i, lifted)
+    assert np.median(raw_cadence) > 200.0  # counting contact onsets calls the flicker a fast gait (measured 250-430)

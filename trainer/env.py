@@ -372,6 +372,9 @@ class LocomotionEnv:
         self.xp = xp = ph.xp
         self._qpos, self._qvel, self._ctrl = ph.qpos, ph.qvel, ph.ctrl
         self._xpos = ph.xpos
+        self._xquat = ph.xquat
+        self._feet_bodies = [int(m.body(rb.feet[s].body).id) for s in ("left", "right")]
+        self._sole_points = [self._x(np.asarray(rb.feet[s].points, dtype=float)) for s in ("left", "right")]
         self._sensordata = ph.sensordata
         self._force = ph.actuator_force
         if backend != "mujoco":
@@ -636,6 +639,20 @@ class LocomotionEnv:
         xp = self.xp
         self.termination_counts += xp.stack([xp.sum(xp.astype(terms[k], xp.int64)) for k in ("height", "tilt", "contact")])
         return terms["height"] | terms["tilt"] | terms["contact"]
+
+    def sole_heights(self) -> Any:
+        """``(N, 2)`` height (m) of the lowest sole point of each foot (left, right; robot.toml ``[feet]``
+        points) above the floor at the current state."""
+        xp = self.xp
+        out = []
+        for b, pts in zip(self._feet_bodies, self._sole_points):
+            q = self._xquat[:, b]  # (N, 4) wxyz
+            n, k = q.shape[0], pts.shape[0]
+            rq = xp.reshape(xp.broadcast_to(q[:, None, :], (n, k, 4)), (n * k, 4))
+            rp = xp.reshape(xp.broadcast_to(pts[None], (n, k, 3)), (n * k, 3))
+            z = xp.reshape(X.quat_rotate(rq, rp)[:, 2], (n, k))
+            out.append(self._xpos[:, b, 2] + xp.min(z, axis=1))
+        return xp.stack(out, axis=1)
 
     def contact_flags(self) -> dict[str, np.ndarray]:
         """Current contact counts: ``all`` (robot-world), ``allowed`` (N, K), ``feet`` (N, 2)."""

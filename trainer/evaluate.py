@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
+import mujoco
 import numpy as np
 import torch
 
@@ -149,6 +150,8 @@ class Episode:
     torque: np.ndarray  # (T, A) N m (actuator force)
     base_vel: np.ndarray  # (T, 2) m/s, heading frame
     feet_contact: np.ndarray  # (T, 2) bool, left/right
+    sole_height: np.ndarray | None = None  # (T, 2) m, lowest sole point of each foot (step hysteresis)
+    step_clearance: float | None = None  # m, robot.toml [gait] step_clearance
 
 
 def make_env(policy: LoadedPolicy, ds: AmpDataset | None, num_envs: int, *, dr: bool, seed: int,
@@ -224,6 +227,7 @@ def run_episodes(policy: LoadedPolicy, ds: AmpDataset, skills: Sequence[int], ep
     rec = {k: np.zeros((T, N, w), dtype=np.float32) for k, w in (("q", A), ("qvel", A), ("torque", A),
                                                                     ("base_vel", 2))}
     contact = np.zeros((T, N, 2), dtype=bool)
+    sole = np.zeros((T, N, 2))
     alive = np.ones(N, dtype=bool)
     length = np.full(N, T, dtype=np.int64)
     ac = policy.actor_critic
@@ -243,6 +247,7 @@ def run_episodes(policy: LoadedPolicy, ds: AmpDataset, skills: Sequence[int], ep
         rec["base_vel"][t] = v[:, sl["base_vel"]]
         rec["torque"][t] = force
         contact[t] = env.contact_flags()["feet"] > 0
+        sole[t] = env.sole_heights()
         if not alive.any():
             break
     out = []
@@ -252,7 +257,8 @@ def run_episodes(policy: LoadedPolicy, ds: AmpDataset, skills: Sequence[int], ep
                            target_vel=target[i].copy(), length=int(length[i]), success=bool(alive[i]),
                            q=rec["q"][:n, i].astype(float), qvel=rec["qvel"][:n, i].astype(float),
                            torque=rec["torque"][:n, i].astype(float), base_vel=rec["base_vel"][:n, i].astype(float),
-                           feet_contact=contact[:n, i].copy()))
+                           feet_contact=contact[:n, i].copy(), sole_height=sole[:n, i].copy(),
+                           step_clearance=policy.robot.step_clearance))
     return out, T
 
 
@@ -297,22 +303,27 @@ def episode_metrics(ep: Episode, references: list[np.ndarray], st: MetricSetting
         "velocity_rmse": metrics.velocity_rmse(vt, ep.base_vel) if has else float("nan"),
         "mean_vx": float(ep.base_vel[:, 0].mean()) if has else float("nan"),
         "feet_contact_share": float(ep.feet_contact.any(axis=1).mean()) if has else float("nan"),
-        **episode_gait(ep.feet_contact, st.fps),
+        **episode_gait(ep.feet_contact, st.fps, sole_height=ep.sole_height, clearance=ep.step_clearance),
     }
 
 
 GAIT_METRICS = ("cadence", "stance_s", "swing_s", "double_support", "flight")
 
 
-def episode_gait(contact: np.ndarray, fps: float, skip_s: float = 1.0) -> dict[str, float]:
+def episode_gait(contact: np.ndarray, fps: float, skip_s: float = 1.0, *, sole_height: np.ndarray | None = None,
+                 clearance: float | None = None) -> dict[str, float]:
     """:data:`GAIT_METRICS` of a contact trajectory ``(T, 2)`` after its first ``skip_s`` (the start from
-    the nominal pose); NaN where undefined (too short, no complete phase, no steps)."""
+    the nominal pose); NaN where undefined (too short, no complete phase, no steps). With ``sole_height``
+    ``(T, 2)`` and ``clearance`` a step counts only after the sole lifted clear of the floor
+    (:func:`motionkit.quality.gait_statistics`)."""
     from motionkit.quality import gait_statistics
 
-    c = np.asarray(contact, dtype=bool)[int(round(skip_s * fps)):]
+    k = int(round(skip_s * fps))
+    c = np.asarray(contact, dtype=bool)[k:]
     if len(c) < 2:
         return {m: float("nan") for m in GAIT_METRICS}
-    g = gait_statistics(c, fps)
+    h = None if sole_height is None else np.asarray(sole_height, dtype=float)[k:]
+    g = gait_statistics(c, fps, h, clearance if h is not None else None)
     return {m: float("nan") if getattr(g, m) is None else float(getattr(g, m)) for m in GAIT_METRICS}
 
 
@@ -321,9 +332,21 @@ def reference_gait(ds: AmpDataset) -> dict[str, dict[str, float]]:
     dataset's ``foot_contact``; empty when the dataset has none (packed before it existed)."""
     if ds.foot_contact is None:
         return {}
+    from motionkit.retarget.pipeline import sole_heights
+    from motionkit.robot import RobotSpec
+
+    spec = RobotSpec.load(ds.robot)
+    m = spec.model
+    d = mujoco.MjData(m)
+    sole = np.empty((ds.num_frames, 2))
+    for t in range(ds.num_frames):  # the reference states' soles, as validate measures them
+        d.qpos[:] = ds.qpos[t]
+        mujoco.mj_kinematics(m, d)
+        sole[t] = sole_heights(spec, m, d)
     out: dict[str, dict[str, float]] = {}
     for k, name in enumerate(ds.skill_names):
-        rows = [(episode_gait(ds.foot_contact[o:o + n], ds.fps, skip_s=0.0), n)
+        rows = [(episode_gait(ds.foot_contact[o:o + n], ds.fps, skip_s=0.0, sole_height=sole[o:o + n],
+                              clearance=spec.step_clearance), n)
                 for o, n, sk in zip(ds.clip_offsets, ds.clip_frames, ds.clip_skill) if sk == k]
         out[name] = {m: _weighted_nan_mean([r[m] for r, _ in rows], [w for _, w in rows]) for m in GAIT_METRICS}
     return out

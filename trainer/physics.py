@@ -112,6 +112,7 @@ class MujocoBatchPhysics:
         s = self.sim
         self.qpos, self.qvel, self.ctrl = s.bind("qpos"), s.bind("qvel"), s.bind("ctrl")
         self.xpos = s.bind("xpos")
+        self.xquat = s.bind("xquat")
         self.cvel = s.bind("cvel") if velocities else None
         self.subtree_com = s.bind("subtree_com") if velocities else None
         self.sensordata = s.bind("sensordata")

@@ -88,6 +88,7 @@ class WarpPhysics:
         d = self.d
         self.qpos, self.qvel, self.ctrl = wp.to_torch(d.qpos), wp.to_torch(d.qvel), wp.to_torch(d.ctrl)
         self.xpos = wp.to_torch(d.xpos)
+        self.xquat = wp.to_torch(d.xquat)
         self.cvel = wp.to_torch(d.cvel)
         self.subtree_com = wp.to_torch(d.subtree_com)
         self.sensordata = wp.to_torch(d.sensordata)

@@ -122,7 +122,7 @@ def run_schedule(policy: LoadedPolicy, segments: Sequence[Segment], duration_s: 
         recorder = RolloutRecorder(env, 0)
         recorder_out.append(recorder)
     rec: dict[str, list] = {k: [] for k in ("t", "skill", "target_vx", "target_vy", "vx", "vy", "contact_left",
-                                            "contact_right", "torque_abs_sum")}
+                                            "contact_right", "sole_left", "sole_right", "torque_abs_sum")}
     lay = env.layout
     v0 = (lay.history - 1) * lay.value_frame + lay.policy_frame
     fell = None
@@ -146,13 +146,16 @@ def run_schedule(policy: LoadedPolicy, segments: Sequence[Segment], duration_s: 
             fell = (k + 1) * dt
             break
         feet = env.contact_flags()["feet"][0] > 0
+        sole = env.sole_heights()[0]
         v = vobs[0].numpy()
         for key, val in (("t", (k + 1) * dt), ("skill", sid), ("target_vx", seg.vx), ("target_vy", seg.vy),
                          ("vx", float(v[v0])), ("vy", float(v[v0 + 1])), ("contact_left", bool(feet[0])),
-                         ("contact_right", bool(feet[1])), ("torque_abs_sum", float(np.abs(force[0]).sum()))):
+                         ("contact_right", bool(feet[1])), ("sole_left", float(sole[0])),
+                         ("sole_right", float(sole[1])), ("torque_abs_sum", float(np.abs(force[0]).sum()))):
             rec[key].append(val)
-    return {"format": "trainer.schedule", "version": 1, "checkpoint": str(policy.path), "robot": policy.robot.name,
-            "segment_summary": segment_summary(rec, segments, dt),
+    return {"format": "trainer.schedule", "version": 2, "checkpoint": str(policy.path), "robot": policy.robot.name,
+            "segment_summary": segment_summary(rec, segments, dt, clearance=policy.robot.step_clearance),
+            "step_clearance_m": policy.robot.step_clearance,
             "iteration": policy.iteration, "skill_names": policy.skill_names, "dr": bool(dr), "seed": seed,
             "dt_s": dt, "duration_s": duration, "fell_at_s": fell,
             "segments": [{"time": s.time_s, "skill": s.skill, "vx": s.vx, "vy": s.vy} for s in segments],
@@ -160,23 +163,30 @@ def run_schedule(policy: LoadedPolicy, segments: Sequence[Segment], duration_s: 
 
 
 def segment_summary(rec: dict[str, list], segments: Sequence[Segment], dt: float,
-                    settle_s: float = 1.0) -> list[dict[str, Any]]:
+                    settle_s: float = 1.0, clearance: float | None = None) -> list[dict[str, Any]]:
     """Per segment: the commanded skill and speed, the mean forward velocity and the gait
-    (:data:`trainer.evaluate.GAIT_METRICS`) over its recorded steps after ``settle_s`` (the transition)."""
+    (:data:`trainer.evaluate.GAIT_METRICS`) over its recorded steps after ``settle_s`` (the transition).
+    With ``clearance`` and the recorded sole heights a step counts only after the sole lifted clear."""
     from trainer.evaluate import episode_gait
 
     t = np.asarray(rec["t"], dtype=float)
     contact = np.stack([np.asarray(rec["contact_left"], dtype=bool), np.asarray(rec["contact_right"], dtype=bool)],
                        axis=1) if len(t) else np.zeros((0, 2), dtype=bool)
+    sole = np.stack([np.asarray(rec.get("sole_left", []), dtype=float),
+                     np.asarray(rec.get("sole_right", []), dtype=float)], axis=1) if len(t) and "sole_left" in rec \
+        else np.zeros((len(t), 2))
     out = []
     for i, seg in enumerate(segments):
         end = segments[i + 1].time_s if i + 1 < len(segments) else np.inf
         sel = (t > seg.time_s) & (t <= end)
         vx = np.asarray(rec["vx"], dtype=float)[sel]
+        gait_kw = {}
+        if clearance is not None and "sole_left" in rec:
+            gait_kw = {"sole_height": sole[sel], "clearance": clearance}
         out.append({"skill": seg.skill, "target_vx": seg.vx, "steps": int(sel.sum()),
                     "mean_vx": float(vx[int(round(settle_s / dt)):].mean()) if len(vx) > round(settle_s / dt)
                     else float("nan"),
-                    **episode_gait(contact[sel], 1.0 / dt, skip_s=settle_s)})
+                    **episode_gait(contact[sel], 1.0 / dt, skip_s=settle_s, **gait_kw)})
     return out
 
 
