@@ -27,6 +27,10 @@ from motionkit.retarget.solver import (
 )
 from motionkit.robot import RobotSpec
 
+# m, distance mink's collision avoidance keeps between the [ik] self_collision_pairs. Larger than the
+# validator's 5 mm limit: the refine pass's pull to the smoothed first pass eats part of it.
+COLLISION_MARGIN = 0.012
+
 
 @register("mink")
 class MinkSolver:
@@ -55,13 +59,14 @@ class MinkSolver:
         self.posture = mink.PostureTask(m, cost=posture_costs(spec, m))
         self.posture.set_target(spec.nominal_qpos(m))
         self.limits = [mink.ConfigurationLimit(m)]
-        # Collision avoidance on [ik] self_collision_pairs is optional here: it halves the speed
-        # and only reduces (G1 hands into hips: 40 -> ~15 mm); placo enforces it hard.
+        # Collision avoidance on [ik] self_collision_pairs is optional here: it halves the speed.
+        # The pipeline turns it on for a clip whose first solution collides (collision repair);
+        # placo enforces it on every clip.
         self.self_collision = self_collision
         pairs = collision_geom_pairs(m, spec.ik.self_collision_pairs) if self_collision else []
         if pairs:
             self.limits.append(mink.CollisionAvoidanceLimit(
-                m, pairs, minimum_distance_from_collisions=0.005, collision_detection_distance=0.03))
+                m, pairs, minimum_distance_from_collisions=COLLISION_MARGIN, collision_detection_distance=0.03))
         joints = list(spec.hinge_joints)
         self.vmax = spec.velocity_limits(joints)
         self.hinge_q = spec.qpos_indices(joints, m)

@@ -15,7 +15,7 @@ from motionkit.clip import RobotClip
 from motionkit.errors import MotionkitError
 from motionkit.fileio import sha256_file
 from motionkit.retarget import post
-from motionkit.retarget.solver import SolveResult, make_solver, target_residuals
+from motionkit.retarget.solver import SolveResult, make_solver, pair_collision_depth, target_residuals
 from motionkit.retarget.targets import RobotGeometry, Targets, build_targets, lowpass, prepare_human
 from motionkit.robot import RobotSpec
 
@@ -246,6 +246,20 @@ def refine(spec: RobotSpec, backend, targets: Targets, first: SolveResult) -> So
     return second
 
 
+# m: a clip whose [ik] self_collision_pairs penetrate deeper than this after the first solve is
+# solved again with collision avoidance (see retarget_clip)
+COLLISION_REPAIR_DEPTH = 0.001
+
+
+def _can_repair(backend, options: dict) -> bool:
+    """Whether ``backend`` has an optional collision avoidance that is off (mink without --self-collision)."""
+    import inspect
+
+    params = inspect.signature(type(backend).__init__).parameters
+    return "self_collision" in params and not getattr(backend, "self_collision", True) and \
+        not options.get("self_collision", False)
+
+
 def retarget_clip(
     bvh: str | Path,
     spec: RobotSpec,
@@ -265,10 +279,17 @@ def retarget_clip(
     human = prepare_human(keypoints)
     geom = RobotGeometry.measure(spec)
     targets = build_targets(human, spec, geom, fps)
-    backend = make_solver(solver, spec, **(solver_options or {}))
+    options = dict(solver_options or {})
+    backend = make_solver(solver, spec, **options)
     t0 = time.perf_counter()
     result = backend.solve(targets, progress=progress)
     result = refine(spec, backend, targets, result)
+    if _can_repair(backend, options) and pair_collision_depth(spec, result.qpos) > COLLISION_REPAIR_DEPTH:
+        # Collision repair: the clip's bodies of [ik] self_collision_pairs interpenetrate, so solve
+        # it again with the solver's collision avoidance (about half the speed, paid by these clips only).
+        backend = make_solver(solver, spec, **{**options, "self_collision": True})
+        result = refine(spec, backend, targets, backend.solve(targets))
+        result.settings["collision_repair"] = True
     clip, pen, cres = finish_clip(
         spec, result.qpos, targets, clip_name=clip_name or bvh.stem, solver_settings=result.settings,
         source=bvh, skeleton=skel_name, skill=skill,

@@ -192,6 +192,31 @@ def collision_geom_pairs(model, body_pairs) -> list[tuple[list[str], list[str]]]
     return out
 
 
+def pair_collision_depth(spec: RobotSpec, qpos: np.ndarray) -> float:
+    """Deepest penetration (m, >= 0) between the bodies of ``[ik] self_collision_pairs`` over a
+    (T, nq) trajectory of ``spec.ik_model`` (MuJoCo contacts; meshes collide as convex hulls)."""
+    if spec.ik is None or not spec.ik.self_collision_pairs:
+        return 0.0
+    m = spec.ik_model
+    pairs = {tuple(sorted((m.body(a).id, m.body(b).id))) for a, b in spec.ik.self_collision_pairs}
+    d = mujoco.MjData(m)
+    worst = 0.0
+    for q in qpos:
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        n = d.ncon
+        if n == 0:
+            continue
+        geom = d.contact.geom[:n]
+        dist = d.contact.dist[:n]
+        b1, b2 = m.geom_bodyid[geom[:, 0]], m.geom_bodyid[geom[:, 1]]
+        hit = [(-x) for x, p, q2 in zip(dist, b1, b2) if x < -worst and (min(p, q2), max(p, q2)) in pairs]
+        if hit:
+            worst = max(hit)
+    return float(worst)
+
+
 def posture_costs(spec: RobotSpec, model) -> np.ndarray:
     """Per-dof posture weights: [ik] posture_weights globs over posture_weight; 0 on the free joint."""
     import fnmatch
