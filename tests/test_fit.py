@@ -213,3 +213,41 @@ def test_configs_of_earlier_versions_still_load():
 
     with pytest.raises(ConfigError, match="9 values"):
         validate(TrainConfig.from_dict(raw, "checkpoint"))
+
+
+def test_bf16_rollout_stores_float32_log_probs(data):
+    """With rollout_dtype = bfloat16 the bf16 copy picks the actions, but the stored log-probabilities are the
+    float32 policy's, so the first mini-batch's PPO ratio is 1 (it was off by the bf16 rounding)."""
+    torch.manual_seed(0)
+    tr = Trainer(tiny_config(rollout_dtype="bfloat16"), data / "bhl.h5", "bhl")
+    tr.rollout()
+    st = tr.ppo.storage
+    T, N = st.log_prob.shape[:2]
+    with torch.no_grad():
+        dist = tr.actor_critic.distribution(st.obs.reshape(T * N, -1))
+        lp = dist.log_prob(st.actions.reshape(T * N, -1)).sum(-1).reshape(T, N)
+    ratio = torch.exp(lp - st.log_prob)
+    assert torch.equal(ratio, torch.ones_like(ratio))
+    # and the bf16 copy really differs from float32 (else this test would prove nothing)
+    bf_actor = tr._bf16_actor_critic()[0]
+    obs = st.obs[0]
+    with torch.no_grad():
+        m32 = tr.actor_critic.actor(tr.actor_critic.obs_normalizer(obs))
+        m16 = bf_actor(tr.actor_critic.obs_normalizer(obs).to(torch.bfloat16)).float()
+    assert (m32 - m16).abs().max() > 1e-5
+
+
+def test_paper_sample_budget_per_robot():
+    """paper.toml: about 120 M samples for every robot (IV-C), G1 in the paper's 4096 x 32 MJX layout; the
+    sim-to-real terms only in the sim2real config."""
+    for robot in ("bhl", "cassie", "digit", "g1"):
+        cfg = resolve("paper", robot)
+        per_iteration = cfg.env.num_envs * cfg.ppo.num_steps_per_env
+        assert per_iteration == (131072 if robot == "g1" else 4096)
+        assert 118e6 < per_iteration * cfg.train.iterations < 124e6
+        assert not any(cfg.train.reg_weights) and not cfg.domain_rand.enabled
+        assert resolve("ec", robot).env.num_envs == cfg.env.num_envs  # baselines share the layout
+    s2r = resolve("sim2real", "g1")
+    assert all(w > 0 for w in s2r.train.reg_weights) and s2r.domain_rand.enabled
+    # a config extending paper keeps its own layout, [robots.g1] applies to paper.toml's own settings only
+    assert resolve("small_cpu", "g1").env.num_envs == resolve("small_cpu", "bhl").env.num_envs

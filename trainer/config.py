@@ -238,7 +238,7 @@ def _coerce(value: Any, current: Any, key: str, where: str) -> Any:
 def apply_dict(cfg: TrainConfig, raw: dict[str, Any], where: str = "config") -> None:
     """Write ``{section: {key: value}}`` into ``cfg``, checking section and key names and types."""
     for section, values in raw.items():
-        if section == "extends":
+        if section in ("extends", "robots"):
             continue
         if section not in SECTIONS:
             raise ConfigError(f"unknown section [{section}] (known: {', '.join(SECTIONS)})", where)
@@ -310,6 +310,11 @@ def resolve(
     if config is not None:
         for path, raw in load_raw(config):
             apply_dict(cfg, raw, str(path))
+            per_robot = raw.get("robots", {})  # [robots.<name>.<section>]: this file's settings for one robot
+            if not isinstance(per_robot, dict) or not all(isinstance(v, dict) for v in per_robot.values()):
+                raise ConfigError("[robots] must hold tables [robots.<robot>.<section>]", path)
+            if robot is not None and robot in per_robot:
+                apply_dict(cfg, per_robot[robot], f"{path} [robots.{robot}]")
     if robot is not None:
         rp = CONFIG_DIR / f"{robot}.toml"
         if rp.is_file():

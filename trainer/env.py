@@ -89,7 +89,9 @@ import torch
 from motionkit import array_ops as X
 from motionkit import rotations as R
 from motionkit.errors import ConfigError
-from motionkit.features import FeatureSpec, PAPER_FEATURES, amp_observation, compute_features, state_from_arrays
+from motionkit.features import (
+    FeatureSpec, FeatureState, PAPER_FEATURES, amp_observation, compute_features, state_from_arrays,
+)
 from motionkit.robot import RobotSpec
 from trainer.config import DomainRandConfig, EnvConfig
 from trainer.draws import TorchDraws
@@ -1097,6 +1099,9 @@ class LocomotionEnv:
             "rng": self.rng.bit_generator.state,
             "reference_rng": None if self.reference is None else self.reference.rng.bit_generator.state,
             "total_steps": self.total_steps,
+            # the state one control step ago (velocity features difference against it)
+            "feature_prev": None if self._feat_prev is None else {
+                k: copy(getattr(self._feat_prev, k)) for k in FeatureState.FIELDS},
         }
 
     def set_state_dict(self, state: dict[str, Any]) -> None:
@@ -1111,3 +1116,9 @@ class LocomotionEnv:
         if self.reference is not None and state["reference_rng"] is not None:
             self.reference.rng.bit_generator.state = state["reference_rng"]
         self.total_steps = int(state["total_steps"])
+        prev = state.get("feature_prev")
+        if prev is None:  # a checkpoint from before the difference operator: restart the velocities
+            self._feat_prev = None
+        else:
+            self._feat_prev = FeatureState(**{k: v.copy() if self.xp is np else self._like(v)
+                                              for k, v in prev.items()})

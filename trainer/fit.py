@@ -312,7 +312,21 @@ class Trainer:
             self.episode_lengths.extend(info["episode_length"].tolist())
             self.episode_returns.extend(info["episode_return"].tolist())
         self.obs, self.value_obs = obs, vobs
+        if bf16 is not None:
+            self._fp32_log_probs()
         return {"feet_contact": feet / self.cfg.ppo.num_steps_per_env}
+
+    @torch.no_grad()
+    def _fp32_log_probs(self) -> None:
+        """After a bf16 rollout: the stored log-probabilities, means and stds of the sampled actions under
+        the float32 policy that the update differentiates, so the PPO ratio is exactly 1 at the first
+        mini-batch (the bf16 copy only chose the actions). One batched float32 forward pass."""
+        st = self.ppo.storage
+        T, N = st.log_prob.shape[:2]
+        dist = self.actor_critic.distribution(st.obs.reshape(T * N, -1))
+        st.log_prob.copy_(dist.log_prob(st.actions.reshape(T * N, -1)).sum(-1).reshape(T, N))
+        st.mean.copy_(dist.mean.reshape(st.mean.shape))
+        st.std.copy_(dist.stddev.reshape(st.std.shape))
 
     def train_iteration(self) -> IterationStats:
         cfg, t_cfg = self.cfg, self.cfg.train
@@ -646,7 +660,8 @@ def rollout_stats(
 
     Returns ``{"skills": {name: {...}}, "all": {...}}`` with ``episodes`` (finished),
     ``mean_episode_length`` (finished episodes, plus the running ones at their
-    current length), ``fall_rate`` (terminated episodes / all episodes),
+    current length), ``fall_rate`` (terminated episodes / all episodes, the ones
+    still running at the end included; NaN for a skill no env drew),
     ``vx``/``vx_target`` (mean heading-frame forward velocity and target over all
     steps of envs alive), ``task_reward``, ``style_reward`` (per step).
     With ``rrd`` the first environment's trajectory (``steps + 1`` frames, the
@@ -674,8 +689,8 @@ def rollout_stats(
         recorder = RolloutRecorder(env, 0)
         recorder.sample()
     names = tr.ds.skill_names
-    acc = {s: {"episodes": 0, "falls": 0, "lengths": [], "vx": [], "vx_target": [], "task": [], "style": []}
-           for s in range(len(names))}
+    acc = {s: {"episodes": 0, "falls": 0, "running": 0, "lengths": [], "vx": [], "vx_target": [], "task": [],
+               "style": []} for s in range(len(names))}
     for _ in range(steps):
         skill = env.skill.copy()
         vt = env.target_vel[:, 0].copy()
@@ -696,15 +711,19 @@ def rollout_stats(
             acc[int(s)]["episodes"] += 1
             acc[int(s)]["falls"] += int(not to)
             acc[int(s)]["lengths"].append(int(length))
-    for i in range(env.num_envs):  # running episodes count with their current length
+    for i in range(env.num_envs):  # running episodes count with their current length, and as not fallen
         acc[int(env.skill[i])]["lengths"].append(int(env.episode_step[i]))
+        acc[int(env.skill[i])]["running"] += 1
 
     def summary(d: dict[str, Any]) -> dict[str, float]:
         n_ep = d["episodes"] + 0
         return {
             "episodes": n_ep,
             "mean_episode_length": float(np.mean(d["lengths"])) if d["lengths"] else float("nan"),
-            "fall_rate": d["falls"] / max(1, n_ep),
+            # falls among all episodes, the ones still running at the end included: finished episodes alone
+            # are mostly falls when the rollout is shorter than an episode (time-outs come only at its end)
+            "fall_rate": d["falls"] / (n_ep + d["running"]) if n_ep + d["running"] else float("nan"),
+            "running": d["running"],
             "vx": float(np.mean(d["vx"])) if d["vx"] else float("nan"),
             "vx_target": float(np.mean(d["vx_target"])) if d["vx_target"] else float("nan"),
             "task_reward": float(np.mean(d["task"])) if d["task"] else float("nan"),
