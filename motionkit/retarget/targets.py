@@ -485,7 +485,12 @@ def build_targets(h: HumanMotion, spec: RobotSpec, geom: RobotGeometry, fps: flo
                 rel = p - s * h.points["pelvis"]
                 human_lateral = float(np.median(np.sum(rel * lateral_dir, axis=-1)))
                 if t.name in geom.foot_lateral:
-                    p += (geom.foot_lateral[t.name] - human_lateral) * lateral_dir
+                    # Held still while the foot is planted (the heading turns under a planted foot
+                    # and would slide it), blended in and out like the foot lock.
+                    shift = (geom.foot_lateral[t.name] - human_lateral) * lateral_dir[:, :2]
+                    shift, _ = lock_feet(shift, np.zeros(len(shift)), h.contact[:, side],
+                                         blend_frames=int(round(ContactParams().blend_time * h.fps)))
+                    p[:, :2] += shift
         else:
             parent = by_name[t.relative_to]
             Rp = h.frames.get(parent.keypoint)
