@@ -29,7 +29,7 @@ from motionkit.robot import RobotSpec
 
 # m, distance mink's collision avoidance keeps between the [ik] self_collision_pairs. Larger than the
 # validator's 5 mm limit: the refine pass's pull to the smoothed first pass eats part of it.
-COLLISION_MARGIN = 0.012
+COLLISION_MARGIN = 0.015
 
 
 @register("mink")

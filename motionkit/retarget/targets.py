@@ -220,9 +220,18 @@ def prepare_human(keypoints, contact: ContactParams = ContactParams(), filter_hz
     contacts = np.zeros((T, 2), dtype=bool)
     frames: dict[str, np.ndarray] = {
         "pelvis": R.frame_from_yz(P["left_hip"] - P["right_hip"], P["spine"] - P["pelvis"]),
+        # The trunk line runs from the hip midpoint to the base of the neck (the head joint without
+        # a neck keypoint): the shoulder joints sit behind it, and aiming the robot's torso at them
+        # leaned it back by 3-5 degrees where the person stands upright.
         "torso": R.frame_from_yz(
             P["left_shoulder"] - P["right_shoulder"],
-            0.5 * (P["left_shoulder"] + P["right_shoulder"]) - P["spine"],
+            P["neck" if "neck" in P else "head"] - 0.5 * (P["left_hip"] + P["right_hip"]),
+        ),
+        # The same line with the hips' lateral axis: the pelvis target of a robot with no torso
+        # target (one rigid trunk, e.g. BHL and Cassie) takes this frame.
+        "trunk": R.frame_from_yz(
+            P["left_hip"] - P["right_hip"],
+            P["neck" if "neck" in P else "head"] - 0.5 * (P["left_hip"] + P["right_hip"]),
         ),
     }
     for i, s in enumerate(SIDES):
@@ -455,8 +464,13 @@ def build_targets(h: HumanMotion, spec: RobotSpec, geom: RobotGeometry, fps: flo
     by_name: dict[str, IKTarget] = {t.name: t for t in spec.ik.targets}
     pos_src: dict[str, np.ndarray] = {}
     rot_src: dict[str, np.ndarray] = {}
+    # One rigid trunk: no torso target, or one on the pelvis target's body (Digit's base).
+    pelvis_body = next((t.body for t in spec.ik.targets if t.keypoint == "pelvis"), None)
+    rigid_trunk = all(t.body == pelvis_body for t in spec.ik.targets if t.keypoint == "torso")
     for t in spec.ik.targets:
         frame = h.frames.get(t.keypoint)
+        if t.keypoint == "pelvis" and rigid_trunk and "trunk" in h.frames:
+            frame = h.frames["trunk"]
         if t.relative_to is None:
             p = _human_point(h, t.keypoint) * s
             if t.keypoint == "pelvis":
