@@ -24,6 +24,7 @@ def _evaluate(paths: list[str], thresholds_file: str | None) -> tuple[Any, list[
     from motionkit.clip import read_clip
     from motionkit.quality import Thresholds, evaluate_clip, find_clips
     from motionkit.robot import RobotSpec
+    from motionkit.style import load_source
 
     thr = Thresholds.load(thresholds_file)
     files = find_clips(paths)
@@ -36,7 +37,11 @@ def _evaluate(paths: list[str], thresholds_file: str | None) -> tuple[Any, list[
         if clip.robot not in specs:
             specs[clip.robot] = RobotSpec.load(clip.robot)
         spec = specs[clip.robot]
-        out.append((f, clip, spec, evaluate_clip(clip, spec, thr, path=f)))
+        try:  # the style figures need the source BVH; a clip whose source is gone or unreadable has none
+            source = load_source(clip)
+        except MotionkitError:
+            source = None
+        out.append((f, clip, spec, evaluate_clip(clip, spec, thr, path=f, source=source)))
     return thr, out
 
 
@@ -66,6 +71,18 @@ def _fmt(x: float | None, spec: str) -> str:
     return "-" if x is None else format(x, spec)
 
 
+def _style_cells(style: dict) -> list[str]:
+    """Table cells of the style figures: clearance ratio, torso pitch and knee range differences."""
+    import math
+
+    from motionkit.style import style_summary
+
+    sm = style_summary(style)
+    deg = lambda x: None if x is None else math.degrees(x)  # noqa: E731
+    return [_fmt(sm["clearance_ratio"], ".2f"), _fmt(deg(sm["torso_pitch_diff"]), "+.1f"),
+            _fmt(deg(sm["knee_range_diff"]), "+.1f")]
+
+
 def cmd_validate(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.markup import escape
@@ -83,7 +100,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
     table = Table(title="motionkit validate")
     cols = ["clip", "robot", "result", "frames", "penetr.\n[mm]", "skate p95\n[m/s]", "self-coll.\n[mm]",
             "limit\nviol.", "min margin\n[rad]", "peak vel.\n[rad/s]", "jerk\nspikes", "IK mean\n[m]",
-            "constr.", "cadence\n[1/min]", "speed\n[m/s]"]
+            "constr.", "cadence\n[1/min]", "speed\n[m/s]", "clearance\nrobot/human", "torso pitch\n-human [deg]",
+            "knee range\n-human [deg]"]
     for c in cols:
         table.add_column(Text(c), justify="left" if c in ("clip", "robot", "result") else "right")
     for _, clip, _, r in results:
@@ -94,10 +112,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
             _fmt(r.joint_limit_min_margin, "+.3f"), f"{r.peak_joint_velocity:.1f}", str(len(r.jerk_spike_frames)),
             _fmt(max(r.ik_residual_mean.values()) if r.ik_residual_mean else None, ".3f"),
             f"{r.constraint_residual_max:.1e}", _fmt(r.cadence, ".0f"), f"{r.forward_speed:.2f}",
+            *_style_cells(r.style),
         )
     console = Console()
     if not console.is_terminal:
-        console = Console(width=200)  # logs and pipes: do not squeeze the table to 80 columns
+        console = Console(width=260)  # logs and pipes: do not squeeze the table to 80 columns
     console.print(table)
     for _, _, _, r in results:
         for reason in r.reasons:

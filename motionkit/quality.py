@@ -14,6 +14,7 @@ defaults: ``docs/quality.md``.
 
 from __future__ import annotations
 
+import fnmatch
 import math
 import tomllib
 from dataclasses import dataclass, field, fields
@@ -46,6 +47,8 @@ _THRESHOLD_KEYS: dict[str, dict[str, type]] = {
     "smoothness": {"max_joint_velocity": float, "spike_k": float, "spike_floor": float, "max_spikes": int},
     "ik": {"max_residual_mean": float, "max_constraint_residual": float},
     "consistency": {"max_error": float},
+    "clip": {"min_duration": float},
+    "locomotion": {"skills": list, "min_travel": float},
 }
 
 
@@ -68,6 +71,9 @@ class Thresholds:
     ik_max_residual_mean: float
     ik_max_constraint_residual: float
     consistency_max_error: float
+    clip_min_duration: float
+    locomotion_skills: tuple[str, ...]
+    locomotion_min_travel: float
 
     @classmethod
     def default(cls) -> "Thresholds":
@@ -120,6 +126,10 @@ def _parse_toml(text: str, path: Path) -> dict:
 
 
 def _coerce(value: Any, kind: type, what: str, path: Path) -> Any:
+    if kind is list:
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            raise ConfigError(f"{what} must be a list of strings, got {value!r}", path)
+        return tuple(value)
     if kind is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{what} must be true or false, got {value!r}", path)
@@ -217,8 +227,11 @@ class QualityReport:
     steps: int
     cadence: float | None  # steps/min
     forward_speed: float  # m/s, mean root velocity along the heading
+    root_travel: float  # m, horizontal distance between the root's first and last position
     # frames beyond the threshold of each *failing* check: {check: [[start, end), ...]}
     flagged_frames: dict[str, list[list[int]]]
+    # style fidelity against the scaled source motion (motionkit.style; {} without a source)
+    style: dict[str, Any] = field(default_factory=dict)
     series: QualitySeries | None = field(default=None, repr=False, compare=False)
 
     @property
@@ -426,6 +439,16 @@ def gait_statistics(contact: np.ndarray, fps: float, sole_height: np.ndarray | N
         double_support=float((c[:, 0] & c[:, 1]).mean()), flight=float((~c[:, 0] & ~c[:, 1]).mean()))
 
 
+def compared(value: float, limit: float, decimals: int) -> tuple[str, str]:
+    """``value`` and ``limit`` printed with at least ``decimals`` decimals and as many more (up to
+    9) as it takes for the two to differ, so that "x > limit" never reads "0.100 > 0.100"."""
+    for d in range(decimals, 10):
+        a, b = f"{value:.{d}f}", f"{limit:.{d}f}"
+        if a != b:
+            return a, b
+    return f"{value:.{decimals}f}", f"{limit:.{decimals}f}"
+
+
 def _argmax2(a: np.ndarray) -> tuple[float, int | None, int | None]:
     """(max, row, column) of |a|; (0, None, None) when empty."""
     if a.size == 0:
@@ -488,10 +511,13 @@ def evaluate_clip(
     thresholds: Thresholds | None = None,
     *,
     path: str | Path | None = None,
+    source: Any = None,
 ) -> QualityReport:
     """All metrics of ``clip`` on ``spec``'s model, checked against ``thresholds``.
 
-    ``path`` only names the file in the report and in errors.
+    ``path`` only names the file in the report and in errors. ``source``, a
+    :class:`motionkit.style.SourceStyle` (:func:`motionkit.style.load_source`),
+    adds the style figures against the source motion.
     """
     thr = thresholds or Thresholds.default()
     check_compatible(clip, spec, path)
@@ -571,7 +597,8 @@ def evaluate_clip(
     checks["penetration"] = True
     flagged["penetration"] = runs(pen > thr.penetration_max_depth)
     if pen_max > thr.penetration_max_depth:
-        fail("penetration", f"ground penetration {pen_max * 1e3:.1f} mm > {thr.penetration_max_depth * 1e3:.1f} mm "
+        a, b = compared(pen_max * 1e3, thr.penetration_max_depth * 1e3, 1)
+        fail("penetration", f"ground penetration {a} mm > {b} mm "
              f"(penetration.max_depth) at frame {worst_t} ({worst_body}); {pen_share:.0%} of frames below the floor")
 
     # ---- foot skating
@@ -591,8 +618,8 @@ def evaluate_clip(
     flagged["skating"] = runs(skate_flags)
     worst_side = max(SIDES, key=lambda s: sk_p95[s])
     if sk_p95[worst_side] > thr.skating_max_p95:
-        fail("skating", f"foot skating: {worst_side} foot p95 {sk_p95[worst_side]:.3f} m/s > "
-             f"{thr.skating_max_p95:.3f} m/s (skating.max_p95)")
+        a, b = compared(sk_p95[worst_side], thr.skating_max_p95, 3)
+        fail("skating", f"foot skating: {worst_side} foot p95 {a} m/s > {b} m/s (skating.max_p95)")
 
     # ---- self-collision
     sc_share = float(np.mean(self_depth > thr.self_collision_tolerance))
@@ -607,7 +634,8 @@ def evaluate_clip(
     flagged["self_collision"] = runs(self_depth > thr.self_collision_max_depth)
     if sc_max > thr.self_collision_max_depth:
         a, b = sc_pairs[0]["bodies"]
-        fail("self_collision", f"self-collision {sc_max * 1e3:.1f} mm > {thr.self_collision_max_depth * 1e3:.1f} mm "
+        a, b = compared(sc_max * 1e3, thr.self_collision_max_depth * 1e3, 1)
+        fail("self_collision", f"self-collision {a} mm > {b} mm "
              f"(self_collision.max_depth), worst pair {a} / {b}")
 
     # ---- joint limits
@@ -644,7 +672,8 @@ def evaluate_clip(
     flagged["joint_velocity"] = runs(np.concatenate([(np.abs(vel) > thr.smoothness_max_joint_velocity).any(axis=1),
                                                     [False]])) if vel.size else []
     if pv > thr.smoothness_max_joint_velocity:
-        fail("joint_velocity", f"peak joint velocity {pv:.1f} rad/s > {thr.smoothness_max_joint_velocity:.1f} rad/s "
+        a, b = compared(pv, thr.smoothness_max_joint_velocity, 1)
+        fail("joint_velocity", f"peak joint velocity {a} rad/s > {b} rad/s "
              f"(smoothness.max_joint_velocity): {names[pv_j]} at frame {pv_t}")
     checks["jerk_spikes"] = True
     flagged["jerk_spikes"] = [[f, f + 1] for f in spikes]
@@ -662,7 +691,8 @@ def evaluate_clip(
     bad_targets = [n for n, v in ik_mean.items() if v > thr.ik_max_residual_mean]
     if bad_targets:
         worst = max(bad_targets, key=lambda n: ik_mean[n])
-        fail("ik_residual", f"IK residual mean {ik_mean[worst]:.3f} m > {thr.ik_max_residual_mean:.3f} m "
+        a, b = compared(ik_mean[worst], thr.ik_max_residual_mean, 3)
+        fail("ik_residual", f"IK residual mean {a} m > {b} m "
              f"(ik.max_residual_mean) for target(s) {', '.join(bad_targets)}")
     rot = getattr(clip, "ik_residual_rot", None)
     rot = np.zeros((T, 0)) if rot is None else np.asarray(rot, dtype=float)
@@ -705,6 +735,25 @@ def evaluate_clip(
     else:
         fwd = 0.0
 
+    # ---- degenerate clips: too short to train on, or a locomotion clip that goes nowhere
+    root_xy = np.asarray(clip.root_pos, dtype=float)[:, :2]
+    travel = float(np.linalg.norm(root_xy - root_xy[:1], axis=-1).max()) if T else 0.0
+    checks["duration"] = True
+    if T == 0 or clip.duration < thr.clip_min_duration:
+        a, b = compared(clip.duration if T else 0.0, thr.clip_min_duration, 3)
+        fail("duration", f"clip lasts {a} s ({T} frames) < {b} s (clip.min_duration)")
+    checks["motion"] = True
+    if any(fnmatch.fnmatchcase(clip.skill or "", pattern) for pattern in thr.locomotion_skills) \
+            and travel < thr.locomotion_min_travel:
+        a, b = compared(travel, thr.locomotion_min_travel, 3)
+        fail("motion", f"locomotion clip (skill '{clip.skill}') moves its root {a} m from the start < "
+             f"{b} m (locomotion.min_travel)")
+    style = {}
+    if source is not None:
+        from motionkit.style import style_figures
+
+        style = style_figures(clip, spec, source, sole_z)
+
     speed_c = np.linalg.norm(np.gradient(centre[:, :, :2], 1.0 / fps, axis=0), axis=-1) if T > 1 else np.zeros((T, 2))
     series = QualitySeries(
         sole_z=sole_z, sole_centre=centre, foot_speed=speed_c, contact=contact,
@@ -733,6 +782,7 @@ def evaluate_clip(
         constraint_residual_max=cr_max,
         consistency_error=cons_err, consistency_worst=cons_worst,
         contact_intervals=intervals, duty_factor=duty, steps=steps, cadence=cadence, forward_speed=fwd,
+        root_travel=travel, style=style,
         flagged_frames={k: v for k, v in flagged.items() if v and not checks.get(k, True)},
         series=series,
     )

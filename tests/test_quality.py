@@ -49,9 +49,10 @@ def spec_of(name: str) -> RobotSpec:
 
 
 def make_clip(spec: RobotSpec, qpos: np.ndarray, contact: np.ndarray, fps: float = FPS,
-              name: str = "synthetic") -> RobotClip:
+              name: str = "synthetic", skill: str = "stand") -> RobotClip:
     """A schema-complete RobotClip whose derived arrays are all computed from ``qpos``
-    (no clamping, no ground offsets: defects put into qpos stay in the clip)."""
+    (no clamping, no ground offsets: defects put into qpos stay in the clip). The default
+    skill is a standing one: the synthetic clips stand in place, which a locomotion skill fails."""
     m = spec.ik_model
     d = mujoco.MjData(m)
     Tn = qpos.shape[0]
@@ -94,7 +95,7 @@ def make_clip(spec: RobotSpec, qpos: np.ndarray, contact: np.ndarray, fps: float
         hands_pos_world=hands, hands_pos_local=post.to_local(hands, root_pos, heading),
         foot_contact=np.asarray(contact, dtype=bool).copy(), foot_height=foot_z,
         ik_residual=np.full((Tn, K), 0.01), constraint_residual=cres,
-        solver_settings={"scale": 1.0, "fps": fps},
+        solver_settings={"scale": 1.0, "fps": fps}, skill=skill,
     )
 
 
