@@ -7,6 +7,7 @@
 5. a short CPU training run (trainer fit, small config) on the BHL dataset, its learning curves
    (trainer plot), and a rollout summary with a rerun recording and a PNG contact sheet
 6. trainer eval of that run: the paper's metrics table and the mode-collapse matrix
+7. trainer export of the policy to ONNX, checked against torch with onnxruntime -> runs/demo_bhl/policy.onnx
 
 Each stage is the command a user would type. The demo owns processed/ and
 runs/demo_bhl/: it redoes their contents on every run.
@@ -83,11 +84,23 @@ def main() -> None:
              ["eval", str(run), "--dataset", str(dataset), "--episodes", "2", "--steps", "300",
               "--out", str(run / "eval"), "--force"])
 
+    _trainer("7. export the policy to ONNX (with its JSON sidecar)",
+             ["export", str(run), "--format", "onnx", "--out", str(run / "policy.onnx"), "--force"])
+    from trainer.export import check_onnx
+
+    chk = check_onnx(run, run / "policy.onnx")
+    print(f"   onnxruntime vs torch on {chk['samples']:.0f} observations of a rollout: max |action difference| "
+          f"{chk['max_abs_diff']:.1e} (actions up to {chk['max_abs_action']:.2f})", flush=True)
+    if not chk["max_abs_diff"] <= 1e-4 * max(1.0, chk["max_abs_action"]):
+        print("demo: the ONNX policy does not reproduce the torch policy", file=sys.stderr)
+        sys.exit(1)
+
     from motionkit.paths import tool_command
 
     print(f"\ndemo: clips in {out}/<robot>/, reports in {reports}/ "
           f"(quality.json, plots/, demo.rrd: open with `{tool_command('rerun')} {reports / 'demo.rrd'}`); "
-          f"training run in {run}/ (latest.pt, log.jsonl, tb/, curves.png, rollout.rrd, rollout.png, eval/)")
+          f"training run in {run}/ (latest.pt, resume.pt, log.jsonl, tb/, curves.png, rollout.rrd, rollout.png, eval/); "
+          f"exported policy {run / 'policy.onnx'} (+ policy.onnx.json sidecar)")
 
 
 if __name__ == "__main__":

@@ -168,7 +168,8 @@ def h5_output(path: str | Path, force: bool = False) -> Iterator[h5py.File]:
 
     HDF5 writes lazily and, on a full disk, fails while closing (or crashes in
     h5py's finalisers); building the file image in memory leaves only one plain
-    write to the disk, whose failure is a clean :class:`DiskFullError`.
+    write to the disk, whose failure is a clean :class:`DiskFullError`. The file
+    format is HDF5 1.10's (checksummed metadata); datasets add Fletcher-32.
     """
     import h5py
 
@@ -176,9 +177,43 @@ def h5_output(path: str | Path, force: bool = False) -> Iterator[h5py.File]:
     if path.exists() and not force:
         raise OutputExistsError("output exists; use --force to overwrite", path)
     buf = io.BytesIO()
-    with h5py.File(buf, "w") as f:
+    # libver "v110": superblock v3 and version-2 object headers, whose metadata carry checksums too, so
+    # flipped bits in headers, attributes and indexes are an error on read instead of garbage or a hang
+    with h5py.File(buf, "w", libver=("v110", "latest"), userblock_size=USERBLOCK) as f:
         yield f
-    write_bytes_atomic(path, buf.getbuffer(), force=force)
+    image = bytearray(buf.getbuffer())
+    image[:USERBLOCK] = _userblock(hashlib.sha256(memoryview(image)[USERBLOCK:]).hexdigest())
+    write_bytes_atomic(path, image, force=force)
+
+
+# Every HDF5 file motionkit writes starts with a 512-byte user block (HDF5 skips it) holding the sha256
+# of the rest of the file; reading verifies it before HDF5 parses a byte, so damage anywhere (data,
+# metadata, attributes) is one error line, never garbage, a crash or a hang in the HDF5 library.
+USERBLOCK = 512
+_MAGIC = b"motionkit-sha256 "
+
+
+def _userblock(hexdigest: str) -> bytes:
+    text = _MAGIC + hexdigest.encode() + b"\n"
+    return text + b"\0" * (USERBLOCK - len(text))
+
+
+def verify_h5_checksum(path: Path, kind: str) -> None:
+    """Raise one SchemaError line if ``path`` carries a motionkit checksum that its bytes do not match.
+    Files without one (written before checksums, or by other tools) pass to HDF5's own checks."""
+    from motionkit.errors import SchemaError
+
+    with open(path, "rb") as f:
+        head = f.read(USERBLOCK)
+        if not head.startswith(_MAGIC[:9]):  # b"motionkit": a (possibly damaged) motionkit user block
+            return
+        h = hashlib.sha256()
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    want = head[len(_MAGIC):len(_MAGIC) + 64].decode(errors="replace")
+    if not head.startswith(_MAGIC) or want != h.hexdigest():
+        raise SchemaError(f"corrupt {kind} file: checksum mismatch (the file's sha256 differs from the one "
+                          "recorded when it was written: damaged or edited)", path)
 
 
 def sha256_file(path: str | Path) -> str:
@@ -205,6 +240,7 @@ def open_checked_h5(path: str | Path, schema: str, version: int, attrs, datasets
     path = Path(path)
     if not path.is_file():
         raise SchemaError(f"{kind} file not found", path)
+    verify_h5_checksum(path, kind)
     try:
         f = h5py.File(path, "r")
     except Exception as e:  # noqa: BLE001 - OSError mostly; damaged superblocks raise others too
@@ -262,3 +298,18 @@ def corrupt_file_errors(path: str | Path, kind: str) -> Iterator[None]:
         why = "checksum mismatch" if any(w in low for w in ("fletcher", "checksum", "filter returned failure")) \
             else "unreadable"
         raise SchemaError(f"corrupt {kind} file: {why} ({e.__class__.__name__}: {first})", path) from None
+
+
+def reseal_h5(path: str | Path) -> None:
+    """Record the current sha256 in a motionkit HDF5 file's user block after a deliberate edit (h5py "a"
+    mode), e.g. to build a schema-invalid test file; without it reading refuses the edited file."""
+    path = Path(path)
+    with open(path, "r+b") as f:
+        head = f.read(USERBLOCK)
+        if not head.startswith(_MAGIC):
+            raise ValueError(f"{path}: no motionkit checksum block")
+        h = hashlib.sha256()
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+        f.seek(0)
+        f.write(_userblock(h.hexdigest()))

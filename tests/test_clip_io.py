@@ -11,6 +11,7 @@ import h5py
 import numpy as np
 import pytest
 
+from motionkit.fileio import reseal_h5
 from motionkit.clip import read_clip, write_clip
 from motionkit.errors import MotionkitError, SchemaError
 from motionkit.paths import raw_mocap_dir
@@ -64,12 +65,14 @@ def test_bad_files_are_refused(tmp_path, g1_clip):
     shutil.copy(good, missing)
     with h5py.File(missing, "a") as f:
         del f["joint_vel"]
+    reseal_h5(missing)  # a deliberate edit: record its checksum
     with pytest.raises(SchemaError, match="joint_vel"):
         read_clip(missing)
     nan = tmp_path / "nan.h5"
     shutil.copy(good, nan)
     with h5py.File(nan, "a") as f:
         f["joint_pos"][3, 2] = np.nan
+    reseal_h5(nan)  # a deliberate edit: record its checksum
     with pytest.raises(SchemaError, match="NaN"):
         read_clip(nan)
     shape = tmp_path / "shape.h5"
@@ -78,6 +81,7 @@ def test_bad_files_are_refused(tmp_path, g1_clip):
         data = f["joint_vel"][()]
         del f["joint_vel"]
         f["joint_vel"] = data[:-1]
+    reseal_h5(shape)  # a deliberate edit: record its checksum
     with pytest.raises(SchemaError, match="joint_vel"):
         read_clip(shape)
 

@@ -9,6 +9,7 @@ import h5py
 import pytest
 import torch
 
+from motionkit.fileio import reseal_h5
 from motionkit.errors import ConfigError
 from trainer import checkpoint
 from trainer.cli import main
@@ -110,6 +111,7 @@ def test_bad_datasets_are_refused(data, tmp_path, capsys):
     shutil.copy(data / "bhl.h5", bad)
     with h5py.File(bad, "a") as f:
         del f["qvel"]
+    reseal_h5(bad)  # a deliberate edit: record its checksum
     assert main(["fit", str(bad), "--robot", "bhl", *TINY, "--out", str(tmp_path / "r2")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "missing datasets ['qvel']" in err

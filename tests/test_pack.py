@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from motionkit.fileio import reseal_h5
 from motionkit import cli
 from motionkit.clip import RobotClip, write_clip
 from motionkit.dataset import AmpLoader, read_dataset
@@ -355,12 +356,14 @@ def test_truncated_and_foreign_files_are_refused(world, plain, tmp_path):
     shutil.copy(good, cases["no windows"])
     with h5py.File(cases["no windows"], "a") as f:
         del f["windows"]
+    reseal_h5(cases["no windows"])  # a deliberate edit: record its checksum
     cases["inconsistent"] = tmp_path / "inconsistent.h5"
     shutil.copy(good, cases["inconsistent"])
     with h5py.File(cases["inconsistent"], "a") as f:
         wf = f["window_frame"][()]
         wf[0] = 0  # a window ending at a clip's first frame would cross into nothing
         f["window_frame"][...] = wf
+    reseal_h5(cases["inconsistent"])  # a deliberate edit: record its checksum
     cases["missing"] = tmp_path / "missing.h5"
     for name, path in cases.items():
         with pytest.raises(SchemaError) as e:

@@ -360,27 +360,24 @@ def test_200_bit_flips_never_give_a_traceback(data, tmp_path):
 def test_pack_refuses_inconsistent_and_misnamed_clips_even_with_include_failed(data, tmp_path, capsys):
     """4: a 1e30 in joint_pos (a consistent HDF5 file, checksums rewritten) is an inconsistent clip, not a
     quality failure; 3: a clip file copied over another clip's name is refused by pack."""
+    import dataclasses
     import shutil
-
-    import h5py
 
     from motionkit import cli
     from motionkit.clip import read_clip, write_clip
 
     clips = tmp_path / "clips"
     clips.mkdir()
-    shutil.copy(data / "clips" / "walk.h5", clips / "walk.h5")
-    with h5py.File(clips / "walk.h5", "a") as f:
-        f["joint_pos"][5, 2] = 1e30
+    walk = read_clip(data / "clips" / "walk.h5")
+    bad = walk.joint_pos.copy()
+    bad[5, 2] = 1e30  # finite, so the schema check passes; qpos says otherwise
+    write_clip(dataclasses.replace(walk, joint_pos=bad), clips / "walk.h5")
     rc = cli.main(["pack", str(_pack_spec(tmp_path, clips, ["walk"])), "--include-failed",
                    "--out", str(tmp_path / "a.h5")])
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "inconsistent clip file" in err and "walk.h5" in err
     assert not (tmp_path / "a.h5").exists()
     # a statue (the first frame held) written under its own name, then copied over the walk's file
-    import dataclasses
-
-    walk = read_clip(data / "clips" / "walk.h5")
     statue = dataclasses.replace(walk, clip="statue", **{
         f.name: np.repeat(getattr(walk, f.name)[:1], walk.num_frames, axis=0) for f in dataclasses.fields(walk)
         if isinstance(getattr(walk, f.name), np.ndarray)})
@@ -579,3 +576,35 @@ def test_fit_with_dataset_alone_picks_robot_and_a_cpu_sized_config(data, tmp_pat
     assert "robot bhl (recorded in the dataset" in out and "no --config given" in out and "small_cpu" in out
     cfg = tomllib.loads((tmp_path / "r" / "config.toml").read_text())
     assert cfg["policy"]["actor_hidden"] == [256, 256] and cfg["env"]["num_envs"] == 4
+
+
+# --------------------------------------------------------------------------- 12, 13: the demo's export and rollout table
+
+
+def test_exported_onnx_policy_matches_torch(data, tmp_path, capsys):
+    """12: the demo's export stage: ONNX written, onnxruntime reproduces torch's actions."""
+    from trainer.cli import main as trainer_main
+    from trainer.export import check_onnx
+
+    model = tmp_path / "policy.onnx"
+    assert trainer_main(["export", str(data / "run"), "--format", "onnx", "--out", str(model)]) == 0
+    chk = check_onnx(data / "run", model, steps=10)
+    assert chk["samples"] == 40 and chk["max_abs_diff"] <= 1e-5 and chk["max_abs_action"] > 0
+    assert "check_onnx" in (ROOT / "motionkit" / "demo.py").read_text()
+
+
+def test_rollout_table_has_no_nan_row_and_counts_running_episodes(data, capsys):
+    """13: with fewer envs than skills a skill has no env: '-' and a note, not a row of nan; episodes still
+    running at the end count in the fall rate (only falls end before a time-out in a short rollout)."""
+    from trainer.cli import main as trainer_main
+    from trainer.fit import rollout_stats
+
+    st = rollout_stats(data / "run", data / "bhl.h5", num_envs=1, steps=30)
+    used = [s for s in st["skills"].values() if s["running"] + s["episodes"]]
+    unused = [s for s in st["skills"].values() if not s["running"] + s["episodes"]]
+    assert len(used) == 1 and len(unused) == 1
+    s = used[0]
+    assert s["running"] == 1 and 0.0 <= s["fall_rate"] < 1.0  # the env still running at the end is not a fall
+    assert trainer_main(["rollout", str(data / "run"), str(data / "bhl.h5"), "--envs", "1", "--steps", "30"]) == 0
+    out = capsys.readouterr().out
+    assert "nan" not in out and "no env drew skill(s)" in out and "counted as not fallen" in out

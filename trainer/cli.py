@@ -204,12 +204,23 @@ def cmd_rollout(args: argparse.Namespace) -> int:
                        png_every=args.png_every, force=args.force)
     t = Table(title=f"policy rollout: iteration {st['iteration']}, {args.envs} envs x {args.steps} steps"
                     f" ({'stochastic' if args.stochastic else 'mean action'})")
-    for col in ("skill", "episodes", "mean ep. length", "fall rate", "vx [m/s]", "vx target", "task r", "style r"):
+    for col in ("skill", "episodes (ended+running)", "mean ep. length", "fall rate", "vx [m/s]", "vx target",
+                "task r", "style r"):
         t.add_column(col, justify="left" if col == "skill" else "right")
+    unused = []
     for name, s in [*st["skills"].items(), ("all", st["all"])]:
-        t.add_row(name, str(s["episodes"]), f"{s['mean_episode_length']:.1f}", f"{s['fall_rate']:.2f}",
-                  f"{s['vx']:.2f}", f"{s['vx_target']:.2f}", f"{s['task_reward']:.3f}", f"{s['style_reward']:.3f}")
+        if not s["episodes"] + s.get("running", 0):  # no env drew this skill: no numbers, not a row of nan
+            unused.append(name)
+            t.add_row(name, "0", *["-"] * 6)
+            continue
+        t.add_row(name, f"{s['episodes']}+{s.get('running', 0)}", f"{s['mean_episode_length']:.1f}",
+                  f"{s['fall_rate']:.2f}", f"{s['vx']:.2f}", f"{s['vx_target']:.2f}", f"{s['task_reward']:.3f}",
+                  f"{s['style_reward']:.3f}")
     Console(width=140).print(t)
+    print(f"fall rate = falls / all episodes, the {args.envs} still running after {args.steps} steps counted as not "
+          f"fallen; `trainer eval` success = episodes lasting their whole length (its own episodes, seeds and "
+          f"commands, so the two measure different rollouts)"
+          + (f"; no env drew skill(s) {', '.join(unused)} (use more --envs)" if unused else ""))
     if "rrd" in st:
         print(f"wrote {st['rrd']} ({st['rrd_frames']} frames of env 0)")
     if "png" in st:

@@ -304,3 +304,27 @@ def export_policy(checkpoint_path: str | Path, fmt: str = "onnx", out: str | Pat
     with atomic_output(side_path, force=force) as tmp:
         tmp.write_text(json.dumps(side, indent=1, allow_nan=False) + "\n")
     return model_path, side_path
+
+
+@torch.no_grad()
+def check_onnx(checkpoint_path: str | Path, model_path: str | Path, *, steps: int = 50, num_envs: int = 4,
+               seed: int = 0) -> dict[str, float]:
+    """Run the exported ONNX model with onnxruntime on observations of a rollout of the checkpoint's own
+    policy and compare its actions with torch's (``act_inference``). Returns ``{"samples", "max_abs_diff",
+    "max_abs_action"}``; the caller decides the tolerance."""
+    import onnxruntime as ort
+
+    policy = load_policy(checkpoint_path)
+    env = make_env(policy, load_eval_dataset(policy, None), num_envs, dr=False, seed=seed,
+                   skills=policy.trained_skills)
+    obs, _ = env.reset()
+    rows = []
+    for _ in range(steps):
+        rows.append(obs.clone())
+        obs, *_ = env.step(policy.actor_critic.act_inference(obs))
+    x = torch.cat(rows).float()
+    ref = policy.actor_critic.act_inference(x).numpy()
+    sess = ort.InferenceSession(str(model_path), providers=["CPUExecutionProvider"])
+    got = sess.run(None, {sess.get_inputs()[0].name: x.numpy()})[0]
+    return {"samples": float(x.shape[0]), "max_abs_diff": float(np.abs(got - ref).max()),
+            "max_abs_action": float(np.abs(ref).max())}
