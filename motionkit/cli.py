@@ -39,6 +39,7 @@ def _stdout_console():
 def cmd_retarget(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
+    from rich.text import Text
 
     from motionkit.manifest import Manifest
     from motionkit.retarget import batch
@@ -50,12 +51,19 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     options = {"self_collision": True} if args.self_collision else None
     results = batch.run(jobs, solver=args.solver, fps=args.fps, force=args.force, workers=args.workers,
                         console=console, options=options, validate=args.validate)
+    failed = [r for r in results if r.status == "failed"]
+    if failed and len(failed) == len(results):
+        # Bad input and nothing else: the error lines alone (one per distinct problem), no table.
+        for msg in dict.fromkeys(r.error for r in failed):
+            print(f"motionkit: error: {msg}", file=sys.stderr)
+        return 1
     table = Table(title=f"retarget ({args.solver}, {args.fps:g} Hz)")
     columns = ["robot", "clip", "status", "frames", "frames/s", "worst IK res. [m]", "worst penetr. [m]",
                "worst constr."] + (["quality"] if args.validate else [])
     for col in columns:
         left = col in ("robot", "clip", "status", "quality")
-        table.add_column(col, justify="left" if left else "right", no_wrap=col == "clip")
+        # Text, not a markup string: "[m]" would be read as a style tag and vanish.
+        table.add_column(Text(col), justify="left" if left else "right", no_wrap=col == "clip")
     for r in results:
         if r.status == "ok":
             row = [r.job.robot, r.job.clip, "ok", str(r.frames), f"{r.fps:.0f}", f"{r.worst_residual:.4f}",
@@ -76,9 +84,8 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     redone = [r for r in results if r.status == "ok" and r.error]
     for r in redone:
         out.print(f"{r.job.out}: {r.error}", highlight=False, soft_wrap=True)
-    failed = [r for r in results if r.status == "failed"]
-    for r in failed:
-        print(f"motionkit: error: {r.error}", file=sys.stderr)
+    for msg in dict.fromkeys(r.error for r in failed):
+        print(f"motionkit: error: {msg}", file=sys.stderr)
     full = [r for r in results if r.status == "disk full"]
     if full:  # the last line: what filled up, and what is left to do
         untried = sum(r.status == "not tried" for r in results)
@@ -93,12 +100,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"motionkit {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
-    r = sub.add_parser("retarget", help="BVH clips -> robot joint trajectories (HDF5)")
+    from motionkit.paths import robots_dir, skeletons_dir
+
+    robots = sorted(p.parent.name for p in robots_dir().glob("*/robot.toml"))
+    skeletons = sorted(p.stem for p in skeletons_dir().glob("*.toml"))
+    r = sub.add_parser(
+        "retarget", help="BVH clips -> robot joint trajectories (HDF5)",
+        description="Retarget BVH motion capture to robot joint trajectories, one HDF5 clip per clip and robot "
+                    f"(OUT/<robot>/<clip>.h5). Robots: {', '.join(robots)}. Skeleton maps: {', '.join(skeletons)} "
+                    "(motionkit/skeletons/<name>.toml; docs/skeletons.md adds one).")
     r.add_argument("paths", nargs="+", help="BVH files or directories (walked for *.bvh)")
-    r.add_argument("--robot", default="all", help="robot name, comma list, or 'all' (default)")
+    r.add_argument("--robot", default="all",
+                   help=f"robot name ({', '.join(robots)}), comma list, or 'all' (default)")
     r.add_argument("--solver", default="mink", help="IK backend: mink (default), placo, pybullet")
-    r.add_argument("--out", default="processed", help="output directory; clips go to OUT/<robot>/<clip>.h5")
-    r.add_argument("--skeleton", default=None, help="skeleton map for files the manifest does not list")
+    r.add_argument("--out", default="processed",
+                   help="output directory; clips go to OUT/<robot>/<clip>.h5 (default: ./processed, "
+                        "relative to the working directory)")
+    r.add_argument("--skeleton", default=None,
+                   help=f"skeleton map ({', '.join(skeletons)}, or a .toml path) for files the manifest does not "
+                        "list (default: detected from the joint names)")
     r.add_argument("--skill", default=None, help="skill label for files the manifest does not list")
     r.add_argument("--manifest", default=None, help="clip manifest (default raw_mocap/clips.toml)")
     r.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")

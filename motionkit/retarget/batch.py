@@ -162,7 +162,13 @@ def run(jobs: list[Job], solver: str = "mink", fps: float = 30.0, force: bool = 
 
     results: list[JobResult] = []
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
-    with Progress(*columns, console=console, transient=False) as bar:
+    # Transient, and only on a terminal: the bar shows while clips run and leaves nothing behind,
+    # so that a bad input ends in its one error line.
+    if console is None:
+        from rich.console import Console
+
+        console = Console(stderr=True)
+    with Progress(*columns, console=console, transient=True, disable=not console.is_terminal) as bar:
         task = bar.add_task("retarget", total=len(jobs))
         if workers <= 1:
             for job in jobs:
