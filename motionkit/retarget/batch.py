@@ -97,6 +97,9 @@ def plan(
     return jobs
 
 
+_SPECS: dict = {}  # robot name -> RobotSpec, loaded once per process (see run_job)
+
+
 def run_job(job: Job, solver: str, fps: float, force: bool, options: dict | None = None, validate: bool = False,
             progress=None) -> JobResult:
     """Retarget one job and write its clip. Never raises for bad input: returns a failed result."""
@@ -114,7 +117,9 @@ def run_job(job: Job, solver: str, fps: float, force: bool, options: dict | None
     else:
         redone = ""
     try:
-        spec = RobotSpec.load(job.robot)
+        if job.robot not in _SPECS:  # one spec (and compiled model) per robot and process
+            _SPECS[job.robot] = RobotSpec.load(job.robot)
+        spec = _SPECS[job.robot]
         clip, stats = retarget_clip(
             job.bvh, spec, solver=solver, fps=fps, skeleton=job.skeleton, frames=job.frames,
             clip_name=job.clip, skill=job.skill, progress=progress, solver_options=options,

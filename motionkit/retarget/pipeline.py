@@ -251,6 +251,29 @@ def refine(spec: RobotSpec, backend, targets: Targets, first: SolveResult) -> So
 COLLISION_REPAIR_DEPTH = 0.001
 
 
+# Per-process caches (a batch retargets many clips for the same robot): the robot's measured
+# geometry and its solver backends, keyed by the RobotSpec object (kept alive by the entry).
+_GEOMETRY: dict[int, tuple[RobotSpec, RobotGeometry]] = {}
+_SOLVERS: dict[tuple, tuple[RobotSpec, object]] = {}
+
+
+def _geometry(spec: RobotSpec) -> RobotGeometry:
+    hit = _GEOMETRY.get(id(spec))
+    if hit is None or hit[0] is not spec:
+        hit = _GEOMETRY[id(spec)] = (spec, RobotGeometry.measure(spec))
+    return hit[1]
+
+
+def _solver(name: str, spec: RobotSpec, options: dict):
+    """A solver backend for ``spec``, built once per (robot spec, solver, options) in a process:
+    backends keep no state between solves (each starts from the clip's first frame)."""
+    key = (id(spec), name, tuple(sorted((k, repr(v)) for k, v in options.items())))
+    hit = _SOLVERS.get(key)
+    if hit is None or hit[0] is not spec:
+        hit = _SOLVERS[key] = (spec, make_solver(name, spec, **options))
+    return hit[1]
+
+
 def _can_repair(backend, options: dict) -> bool:
     """Whether ``backend`` has an optional collision avoidance that is off (mink without --self-collision)."""
     import inspect
@@ -277,17 +300,17 @@ def retarget_clip(
     bvh = Path(bvh)
     keypoints, skel_name = load_keypoints(bvh, skeleton, frames)
     human = prepare_human(keypoints)
-    geom = RobotGeometry.measure(spec)
+    geom = _geometry(spec)
     targets = build_targets(human, spec, geom, fps)
     options = dict(solver_options or {})
-    backend = make_solver(solver, spec, **options)
+    backend = _solver(solver, spec, options)
     t0 = time.perf_counter()
     result = backend.solve(targets, progress=progress)
     result = refine(spec, backend, targets, result)
     if _can_repair(backend, options) and pair_collision_depth(spec, result.qpos) > COLLISION_REPAIR_DEPTH:
         # Collision repair: the clip's bodies of [ik] self_collision_pairs interpenetrate, so solve
         # it again with the solver's collision avoidance (about half the speed, paid by these clips only).
-        backend = make_solver(solver, spec, **{**options, "self_collision": True})
+        backend = _solver(solver, spec, {**options, "self_collision": True})
         result = refine(spec, backend, targets, backend.solve(targets))
         result.settings["collision_repair"] = True
     clip, pen, cres = finish_clip(

@@ -26,6 +26,7 @@ import numpy as np
 
 from motionkit import rotations as R
 from motionkit.errors import MotionkitError
+from motionkit.filters import lowpass
 from motionkit.retarget.post import resample_linear, resample_quat
 from motionkit.robot import IKTarget, RobotSpec
 
@@ -171,17 +172,6 @@ def _robust_foot_yaw(v: np.ndarray, pelvis_yaw: np.ndarray, min_horizontal: floa
     elif not ok.any():
         rel = np.zeros_like(rel)
     return pelvis_yaw + rel
-
-
-def lowpass(x: np.ndarray, fps: float, cutoff_hz: float | None) -> np.ndarray:
-    """Zero-phase 2nd-order Butterworth low-pass along axis 0 (no-op if the cutoff is
-    None/0, at or above Nyquist, or the clip is too short to filter)."""
-    if not cutoff_hz or cutoff_hz >= 0.5 * fps or len(x) < 16:
-        return x
-    from scipy.signal import butter, filtfilt
-
-    b, a = butter(2, cutoff_hz / (0.5 * fps))
-    return filtfilt(b, a, x, axis=0, padtype="odd", padlen=min(len(x) - 1, 3 * max(len(a), len(b))))
 
 
 def prepare_human(keypoints, contact: ContactParams = ContactParams(), filter_hz: float | None = None) -> HumanMotion:
