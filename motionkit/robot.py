@@ -124,6 +124,8 @@ class IKSettings:
     # foot position weight multiplier while the foot is in contact: planted feet hold their place
     # against the posture pull (the refine pass's smoothed reference above all)
     stance_position_factor: float = 5.0
+    # the refine pass low-passes the swing/stance switch of the foot orientation weights at this cutoff
+    weight_smooth_hz: float = 3.0
     max_foot_pitch: float = 0.7  # rad, foot pitch targets (relative to flat) are clamped to +-this
     swing_clearance: float = 0.01  # m, lowest target height of a foot in the air
     # body pairs [[a, b], ...] that solvers with collision avoidance (placo) keep apart
@@ -261,7 +263,7 @@ class RobotSpec:
                         raise ConfigError(f"target '{t.name}': limb and relative_to exclude each other", toml_path)
             known = {"posture_weight", "posture_weights", "smooth_hz", "refine_weight", "refine_iterations", "damping", "iterations", "max_iterations", "step_tolerance",
                      "first_frame_iterations",
-                     "swing_orientation_factor", "stance_position_factor", "max_foot_pitch", "swing_clearance", "self_collision_pairs"}
+                     "swing_orientation_factor", "stance_position_factor", "weight_smooth_hz", "max_foot_pitch", "swing_clearance", "self_collision_pairs"}
             bad = set(ikr) - known
             if bad:
                 raise ConfigError(f"[ik]: unknown keys {sorted(bad)}", toml_path)

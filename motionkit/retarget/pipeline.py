@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -241,6 +242,13 @@ def refine(spec: RobotSpec, backend, targets: Targets, first: SolveResult) -> So
     ref[:, root : root + 3] = lowpass(ref[:, root : root + 3], targets.fps, hz)
     lim = spec.joint_limits(spec.hinge_joints)
     ref[:, hidx] = np.clip(ref[:, hidx], lim[:, 0], lim[:, 1])
+    # The foot orientation weights switch at every touchdown and lift-off; on the second pass they
+    # change smoothly (low-passed at weight_smooth_hz), so the joints do not jerk at the switch.
+    whz = spec.ik.weight_smooth_hz if spec.ik is not None else 0.0
+    if whz and targets.orientation_scale:
+        targets = dataclasses.replace(targets, orientation_scale={
+            n: np.clip(lowpass(np.asarray(v, dtype=float), targets.fps, whz), np.min(v), np.max(v))
+            for n, v in targets.orientation_scale.items()})
     second = backend.solve(targets, reference=ref)
     second.settings = {**first.settings, **second.settings, "passes": 2}
     return second

@@ -42,6 +42,9 @@ KEYPOINT_PARENT = {
     "left_wrist": "left_elbow", "right_wrist": "right_elbow",
 }
 SIDES = ("left", "right")
+# m: swing-foot targets stay this much beyond the leg's shortest reach (a leg at its joint limit
+# is where the IK converges slowest)
+REACH_MARGIN = 0.03
 
 
 @dataclass(frozen=True)
@@ -276,6 +279,9 @@ class RobotGeometry:
     # limb targets: name -> offsets (m) of root -> middle and middle -> end along the middle joint's
     # hinge axis (a thigh that steps out sideways, as on G1 and BHL, puts the knee beside the hip-ankle line)
     limb_offset: dict[str, tuple[float, float]] = field(default_factory=dict)
+    # foot target name -> (leg root body position in the pelvis target's frame at the nominal pose,
+    # shortest leg-root -> foot-site distance the leg can fold to within its joint limits)
+    foot_reach: dict[str, tuple[np.ndarray, float]] = field(default_factory=dict)
 
     @classmethod
     def measure(cls, spec: RobotSpec) -> "RobotGeometry":
@@ -321,6 +327,11 @@ class RobotGeometry:
                 if pelvis_t is not None and t.keypoint in ("left_foot", "right_foot"):
                     ps, fs = m.site(pelvis_t.site).id, m.site(t.site).id
                     geom.foot_lateral[t.name] = float(dn.site_xpos[fs, 1] - dn.site_xpos[ps, 1])
+                    root_b = _leg_root(m, m.body(t.body).id, m.body(spec.root_body).id)
+                    if root_b is not None:
+                        Rp = dn.site_xmat[ps].reshape(3, 3)
+                        geom.foot_reach[t.name] = (Rp.T @ (dn.xpos[root_b] - dn.site_xpos[ps]),
+                                                   _shortest_reach(m, spec.nominal_qpos(m), root_b, m.body(t.body).id, fs))
                 if t.limb is not None:
                     root_t, end_t, root_b, end_b = t.limb
                     upper = float(np.linalg.norm(body_pos(t.body) - body_pos(root_b)))
@@ -356,6 +367,49 @@ def _limb_offsets(m: mujoco.MjModel, d: mujoco.MjData, mid: str, root: str, end:
     if np.dot(axis, np.cross(Rr[:, 0], pe - pr)) < 0:
         axis = -axis
     return float(np.dot(pm - pr, axis)), float(np.dot(pe - pm, axis))
+
+
+def _leg_root(m: mujoco.MjModel, body: int, root: int) -> int | None:
+    """The ancestor of ``body`` whose parent is the ``root`` body (the leg's first link)."""
+    b = body
+    while b > 0 and m.body_parentid[b] != root:
+        b = int(m.body_parentid[b])
+    return b if b > 0 else None
+
+
+def _shortest_reach(m: mujoco.MjModel, q0: np.ndarray, leg_root: int, foot: int, site: int) -> float:
+    """Shortest distance from the leg root body to the foot site that the leg's own hinge joints
+    reach within their limits (closed chains projected), by coordinate search from ``q0``:
+    each joint between the two bodies tries its limits and its middle, keeping what folds more."""
+    from motionkit.retarget.solver import project_equalities
+
+    path, b = [], foot
+    while b != leg_root and b > 0:
+        path.append(b)
+        b = int(m.body_parentid[b])
+    joints = [j for b in path for j in range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b])
+              if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE and m.jnt_limited[j]]
+    d = mujoco.MjData(m)
+
+    def dist(q: np.ndarray) -> tuple[float, np.ndarray]:
+        d.qpos[:] = q
+        if m.neq:
+            project_equalities(m, d)
+        mujoco.mj_kinematics(m, d)
+        return float(np.linalg.norm(d.site_xpos[site] - d.xpos[leg_root])), d.qpos.copy()
+
+    best, q = dist(q0)
+    for _ in range(2):
+        for j in joints:
+            a = m.jnt_qposadr[j]
+            lo, hi = m.jnt_range[j]
+            for v in (lo, hi, 0.5 * (lo + hi)):
+                trial = q.copy()
+                trial[a] = v
+                dd, qq = dist(trial)
+                if dd < best - 1e-6:
+                    best, q = dd, qq
+    return best
 
 
 def _lowest_sole_z(spec: RobotSpec, m: mujoco.MjModel, d: mujoco.MjData, side: str) -> float:
@@ -476,6 +530,20 @@ def build_targets(h: HumanMotion, spec: RobotSpec, geom: RobotGeometry, fps: flo
                 frame = R.axis_rotation("Z", R.yaw_of_matrix(frame)) @ R.axis_rotation("Y", pitch)
                 half = geom.foot_half_length[SIDES[side]]
                 p[:, 2] += half * np.abs(np.sin(pitch))
+                # A swing foot the leg cannot fold to (a runner's heel kicked up to the seat, on a
+                # leg whose knee stops early) is moved out along the hip -> foot line to the reach
+                # the leg has: else the IK drags the pelvis after it.
+                pelvis_t = next((o for o in spec.ik.targets if o.keypoint == "pelvis"), None)
+                if t.name in geom.foot_reach and pelvis_t is not None and pelvis_t.name in rot_src:
+                    offset, reach = geom.foot_reach[t.name]
+                    hip = pos_src[pelvis_t.name] + R.quat_to_matrix(rot_src[pelvis_t.name]) @ offset
+                    v = p - hip
+                    dist = np.linalg.norm(v, axis=-1)
+                    w = 0.03  # m, width of the smooth bound (softplus): no kink in the trajectory
+                    lim = reach + REACH_MARGIN
+                    folded = lim + w * np.logaddexp(0.0, (dist - lim) / w)
+                    swing = ~h.contact[:, side]
+                    p[swing] = hip[swing] + v[swing] * (folded / dist.clip(1e-9))[swing, None]
                 # A swinging foot stays clear of the floor (IK error would otherwise let it
                 # dip below the planted foot at touchdown and lift the whole robot).
                 swing = ~h.contact[:, side]
