@@ -60,10 +60,10 @@ def main() -> None:
            ["view", *clips, *sum((["--bvh", "auto"] for _ in clips), []), "--save", str(reports / "demo.rrd")])
 
     specs = sorted(str(p) for p in (PROJECT_ROOT / "datasets").glob("*.toml"))
-    # The shipped clips do not all pass the default quality gate yet (see the validate
-    # table); the datasets record which failing clips they include.
-    _stage("4. pack the shipped dataset specs (failing clips included and recorded)",
-           ["pack", *specs, "--force", "--include-failed"])
+    # Every shipped clip passes the default quality gate (issue 13); a clip that failed would be
+    # left out of its dataset (and a skill left with no clip stops the demo here).
+    _stage("4. pack the shipped dataset specs (clips that fail validation are excluded)",
+           ["pack", *specs, "--force"])
     from motionkit.pack import DatasetSpec
 
     for spec in specs:
