@@ -73,8 +73,9 @@ def test_bad_regularization_config():
         resolve("small_cpu", "bhl", ["train.reg_weights=[0.1, 0.1]"])
     with pytest.raises(ConfigError, match=">= 0"):
         resolve("small_cpu", "bhl", ["train.reg_weights=[-0.1, 0, 0, 0]"])
-    cfg = resolve("paper", "g1", [])
-    assert cfg.train.reg_weights == (0.2, 0.1, 0.1, 0.1)  # G1's config turns the paper's extras on
+    cfg = resolve("sim2real", "g1", [])
+    assert cfg.train.reg_weights == (0.2, 0.1, 0.1, 0.1)  # the sim-to-real config turns the paper's extras on
+    assert not any(resolve("paper", "g1", []).train.reg_weights)  # ... no other G1 run has them
     assert not any(resolve("paper", "bhl", []).train.reg_weights)
 
 

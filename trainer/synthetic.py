@@ -54,13 +54,15 @@ def synthetic_dataset(
         qpos[:, 0] = speed * t
         qpos[:, act_q] += amp * np.sin(2 * np.pi * freq * t[:, None] + phase)
         qpos[:, act_q] = np.clip(qpos[:, act_q], lo_hi[:, 0], lo_hi[:, 1])
+        sole = _sole_heights(rb, m, qpos)
+        qpos[:, 2] -= sole.min(axis=1)  # the lower sole on the floor in every frame (gait measures need it)
+        sole -= sole.min(axis=1, keepdims=True)
         qvel = np.zeros((frames, m.nv))
         for k in range(frames):
             a, b = max(k - 1, 0), min(k + 1, frames - 1)
             mujoco.mj_differentiatePos(m, qvel[k], (b - a) / fps, qpos[a], qpos[b])
         st = state_from_qpos(m, fs, qpos)
-        feet_z = st.feet_pos[:, :, 2]
-        contacts.append(feet_z <= feet_z.min(axis=1, keepdims=True) + 0.02)
+        contacts.append(sole <= 0.01)
         x = sequence_features(st, fs, 1.0 / fps)
         tt = np.arange(history, frames)  # windows end at t >= history: row 0 has no velocity of its own
         hist = x[tt[:, None] + np.arange(-history + 1, 1)[None, :]]
@@ -99,3 +101,16 @@ def synthetic_dataset(
         write_dataset(ds, path, force=True)
         ds.path = Path(path)
     return ds
+
+
+def _sole_heights(rb: RobotSpec, m: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
+    """(T, 2) lowest sole point of each foot for configurations ``qpos``."""
+    from motionkit.retarget.pipeline import sole_heights
+
+    d = mujoco.MjData(m)
+    out = np.empty((len(qpos), 2))
+    for k, q in enumerate(qpos):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        out[k] = sole_heights(rb, m, d)
+    return out
