@@ -8,6 +8,7 @@ Every name the file mentions is checked against the MJCF on load.
 from __future__ import annotations
 
 import fnmatch
+import os
 import tomllib
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -349,13 +350,14 @@ class RobotSpec:
 
     @cached_property
     def model(self) -> mujoco.MjModel:
-        """The robot model alone (no IK sites), as written in the MJCF."""
-        return mujoco.MjModel.from_xml_path(str(self.model_file))
+        """The robot model alone (no IK sites), as written in the MJCF (compiled once, then read
+        from the model cache, see :func:`_cached_model`)."""
+        return _cached_model(self, "model", lambda: mujoco.MjModel.from_xml_path(str(self.model_file)))
 
     @cached_property
     def ik_model(self) -> mujoco.MjModel:
         """The robot model with one site per IK target (see :class:`IKTarget`)."""
-        return self.build_spec(with_targets=True).compile()
+        return _cached_model(self, "ik", lambda: self.build_spec(with_targets=True).compile())
 
     def _target_site_frames(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Site pose in its body frame per target: position = offset (feet: sole centre),
@@ -467,6 +469,51 @@ class RobotSpec:
 
     def velocity_limits(self, joints: tuple[str, ...] | list[str]) -> np.ndarray:
         return np.array([self.gain(self.velocity_limit, j) for j in joints])
+
+
+def _model_cache_dir() -> Path | None:
+    """Where compiled models are kept: $MOTIONKIT_CACHE, else $XDG_CACHE_HOME/motionkit or
+    ~/.cache/motionkit, plus /models; None when MOTIONKIT_CACHE is "off" (no cache)."""
+    env = os.environ.get("MOTIONKIT_CACHE")
+    if env == "off":
+        return None
+    base = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "motionkit"
+    return base / "models"
+
+
+def _cached_model(spec: "RobotSpec", kind: str, build) -> mujoco.MjModel:
+    """``build()``'s model, compiled once and then read back from a binary MJB file.
+
+    Compiling a robot's MJCF decodes its meshes (G1: 0.3-0.4 s, most of a retarget process's
+    fixed cost); a saved model loads in a tenth of that. The file is keyed by the MuJoCo version,
+    the robot.toml text and the path, size and modification time of every file in the robot's
+    directory, so an edited model or mesh compiles afresh. Without a writable cache directory the
+    model is compiled every time.
+    """
+    import hashlib
+
+    d = _model_cache_dir()
+    if d is None:
+        return build()
+    h = hashlib.sha256(f"{mujoco.__version__}|{kind}|{spec.model_file.resolve()}".encode())
+    for f in sorted(p for p in spec.directory.rglob("*") if p.is_file()):
+        st = f.stat()
+        h.update(f"{f}|{st.st_size}|{st.st_mtime_ns}".encode())
+    path = d / f"{spec.name}-{kind}-{h.hexdigest()[:20]}.mjb"
+    if path.is_file():
+        try:
+            return mujoco.MjModel.from_binary_path(str(path))
+        except Exception:  # a damaged cache file: compile again and replace it
+            pass
+    m = build()
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        mujoco.mj_saveModel(m, str(tmp), None)
+        os.replace(tmp, path)  # atomic: concurrent processes never read half a file
+    except OSError:
+        pass  # read-only or full: the cache is an optimisation only
+    return m
 
 
 def available() -> list[str]:

@@ -110,6 +110,7 @@ class MinkSolver:
         weights = {t.name: t.orientation_weight for t in spec.ik.targets}
         pweights = {t.name: t.position_weight for t in spec.ik.targets}
         pscale = targets.position_scale
+        last: dict[tuple[str, str], float] = {}
         nominal = spec.nominal_qpos(m)
         base_cost = posture_costs(spec, m)
         if reference is not None:
@@ -121,10 +122,16 @@ class MinkSolver:
                 task.set_target(mink.SE3(wxyz_xyz=se3.copy()))
                 if name in targets.orientation_scale:
                     # Swing feet: relax the orientation (a rigid foot cannot copy the toe break).
-                    task.set_orientation_cost(weights[name] * targets.orientation_scale[name][t])
+                    w = weights[name] * targets.orientation_scale[name][t]
+                    if w != last.get((name, "rot")):  # setting a cost costs: only when it changes
+                        task.set_orientation_cost(w)
+                        last[(name, "rot")] = w
                 if name in pscale:
                     # Planted feet: hold their place against the posture (reference) pull.
-                    task.set_position_cost(pweights[name] * pscale[name][t])
+                    w = pweights[name] * pscale[name][t]
+                    if w != last.get((name, "pos")):
+                        task.set_position_cost(w)
+                        last[(name, "pos")] = w
             if reference is not None:
                 conf.update(reference[t])
                 self.posture.set_target(reference[t])
@@ -151,6 +158,8 @@ class MinkSolver:
                 progress(1)
         for name in pscale:
             self.tasks[name].set_position_cost(pweights[name])
+        for name in targets.orientation_scale:
+            self.tasks[name].set_orientation_cost(weights[name])
         if reference is not None:
             self.posture.set_cost(base_cost)
             self.posture.set_target(nominal)

@@ -1,0 +1,47 @@
+"""The compiled-model cache (motionkit.robot._cached_model): same model, faster, and never stale."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+
+from motionkit.paths import robots_dir
+from motionkit.robot import RobotSpec
+
+
+def _copy_robot(tmp_path, name="bhl"):
+    root = tmp_path / "robots"
+    shutil.copytree(robots_dir() / name, root / name)
+    return root
+
+
+def test_cached_model_equals_compiled_and_follows_edits(tmp_path, monkeypatch):
+    root = _copy_robot(tmp_path)
+    monkeypatch.setenv("MOTIONKIT_ROBOTS", str(root))
+    monkeypatch.setenv("MOTIONKIT_CACHE", str(tmp_path / "cache"))
+    first = RobotSpec.load("bhl").ik_model
+    files = sorted((tmp_path / "cache" / "models").glob("*.mjb"))
+    assert len(files) == 2  # the plain model and the IK model
+    again = RobotSpec.load("bhl").ik_model  # read back from the cache
+    monkeypatch.setenv("MOTIONKIT_CACHE", "off")
+    fresh = RobotSpec.load("bhl").ik_model
+    for a, b in ((first, again), (fresh, again)):
+        for attr in ("body_pos", "body_quat", "site_pos", "geom_size", "jnt_range", "body_mass"):
+            np.testing.assert_array_equal(getattr(a, attr), getattr(b, attr))
+    # An edited MJCF compiles afresh: a heavier torso shows in the cached path at once.
+    monkeypatch.setenv("MOTIONKIT_CACHE", str(tmp_path / "cache"))
+    xml = root / "bhl" / "bhl.xml"
+    text = xml.read_text()
+    assert 'mass="' in text
+    m0 = RobotSpec.load("bhl").model
+    xml.write_text(text.replace('mass="', 'mass="1', 1))
+    m1 = RobotSpec.load("bhl").model
+    assert not np.array_equal(m0.body_mass, m1.body_mass)
+
+
+def test_unwritable_cache_still_loads(tmp_path, monkeypatch):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    monkeypatch.setenv("MOTIONKIT_CACHE", str(blocker))  # models/ cannot be created under a file
+    assert RobotSpec.load("bhl").ik_model.nq > 0
