@@ -634,8 +634,8 @@ def evaluate_clip(
     flagged["self_collision"] = runs(self_depth > thr.self_collision_max_depth)
     if sc_max > thr.self_collision_max_depth:
         a, b = sc_pairs[0]["bodies"]
-        a, b = compared(sc_max * 1e3, thr.self_collision_max_depth * 1e3, 1)
-        fail("self_collision", f"self-collision {a} mm > {b} mm "
+        va, vb = compared(sc_max * 1e3, thr.self_collision_max_depth * 1e3, 1)
+        fail("self_collision", f"self-collision {va} mm > {vb} mm "
              f"(self_collision.max_depth), worst pair {a} / {b}")
 
     # ---- joint limits

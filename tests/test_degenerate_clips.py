@@ -70,3 +70,21 @@ def test_comparisons_print_enough_digits():
     assert compared(0.10004, 0.1, 3) == ("0.10004", "0.10000")
     assert compared(0.1049, 0.1, 3) == ("0.105", "0.100")
     assert compared(20.04, 5.0, 1) == ("20.0", "5.0")
+
+
+def test_self_collision_reason_names_the_pair():
+    """The reason keeps the colliding bodies' names next to the compared numbers."""
+    import numpy as np
+
+    from motionkit.quality import Thresholds, evaluate_clip
+    from test_quality import both_contact, clean_qpos, make_clip, spec_of
+
+    spec = spec_of("bhl")
+    q = clean_qpos(spec)
+    m = spec.ik_model
+    for j, v in (("LL_HR", -0.6), ("LR_HR", 0.5)):  # both hips rotated in: the housings collide
+        q[:, m.jnt_qposadr[m.joint(j).id]] = v
+    rep = evaluate_clip(make_clip(spec, q, both_contact()), spec, Thresholds.default())
+    reason = next(r for r in rep.reasons if r.startswith("self-collision"))
+    assert "worst pair ll_haa / lr_haa" in reason, reason
+    assert np.isfinite(rep.self_collision_max_depth) and rep.self_collision_max_depth > 0.005
