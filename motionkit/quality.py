@@ -48,7 +48,7 @@ _THRESHOLD_KEYS: dict[str, dict[str, type]] = {
     "ik": {"max_residual_mean": float, "max_constraint_residual": float},
     "consistency": {"max_error": float},
     "clip": {"min_duration": float},
-    "locomotion": {"skills": list, "min_travel": float},
+    "locomotion": {"skills": list, "min_speed": float},
 }
 
 
@@ -73,7 +73,7 @@ class Thresholds:
     consistency_max_error: float
     clip_min_duration: float
     locomotion_skills: tuple[str, ...]
-    locomotion_min_travel: float
+    locomotion_min_speed: float
 
     @classmethod
     def default(cls) -> "Thresholds":
@@ -738,16 +738,17 @@ def evaluate_clip(
     # ---- degenerate clips: too short to train on, or a locomotion clip that goes nowhere
     root_xy = np.asarray(clip.root_pos, dtype=float)[:, :2]
     travel = float(np.linalg.norm(root_xy - root_xy[:1], axis=-1).max()) if T else 0.0
+    travel_speed = travel / clip.duration if T else 0.0
     checks["duration"] = True
     if T == 0 or clip.duration < thr.clip_min_duration:
         a, b = compared(clip.duration if T else 0.0, thr.clip_min_duration, 3)
         fail("duration", f"clip lasts {a} s ({T} frames) < {b} s (clip.min_duration)")
     checks["motion"] = True
     if any(fnmatch.fnmatchcase(clip.skill or "", pattern) for pattern in thr.locomotion_skills) \
-            and travel < thr.locomotion_min_travel:
-        a, b = compared(travel, thr.locomotion_min_travel, 3)
-        fail("motion", f"locomotion clip (skill '{clip.skill}') moves its root {a} m from the start < "
-             f"{b} m (locomotion.min_travel)")
+            and travel_speed < thr.locomotion_min_speed:
+        va, vb = compared(travel_speed, thr.locomotion_min_speed, 3)
+        fail("motion", f"locomotion clip (skill '{clip.skill}') gets its root {travel:.3f} m from the start in "
+             f"{clip.duration:.2f} s: {va} m/s < {vb} m/s (locomotion.min_speed)")
     style = {}
     if source is not None:
         from motionkit.style import style_figures

@@ -58,7 +58,7 @@ def test_real_walk_passes_both(g1):
     rep = evaluate_clip(clip, g1)
     thr = Thresholds.default()
     assert rep.checks["duration"] and rep.checks["motion"]
-    assert rep.root_travel > 2 * thr.locomotion_min_travel  # the 2.25 s walk covers about 2.5 m
+    assert rep.root_travel / clip.duration > 5 * thr.locomotion_min_speed  # the 2.25 s walk covers about 2.5 m
     assert clip.duration > 2 * thr.clip_min_duration
 
 
