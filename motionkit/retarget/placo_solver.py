@@ -401,6 +401,7 @@ class PlacoSolver:
         rot = {n: np.stack([_quat_mat(x) for x in targets.quat[n]]) for n in set(self.rot_tasks) | set(self.rel_rot)}
         oscale = {n: targets.orientation_scale[n] for n in self.rot_tasks if n in targets.orientation_scale}
         pscale = {n: targets.position_scale[n] for n in self.pos_tasks if n in targets.position_scale}
+        last: dict[str, float] = {}
         if reference is not None:
             w = float(getattr(ik, "refine_weight", 1.0)) ** 2
             for task, name, _ in self.posture:
@@ -410,8 +411,9 @@ class PlacoSolver:
             for t in range(T):
                 for n, task in self.pos_tasks.items():
                     task.target_world = pos[n][t]
-                    if n in pscale:
+                    if n in pscale and pscale[n][t] != last.get(n):  # reconfigure only on a change
                         task.configure(f"{n}_pos", "soft", (self.pos_weight[n] * pscale[n][t]) ** 2)
+                        last[n] = pscale[n][t]
                 for n, task in self.rot_tasks.items():
                     task.R_world_frame = rot[n][t]
                     if n in oscale:
