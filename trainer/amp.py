@@ -288,6 +288,7 @@ class AMPTrainer:
 
     def load_state_dict(self, state: dict) -> None:
         self.discriminator.load_state_dict(state["discriminator"])
-        if self.normalizer is not None and state["normalizer"] is not None:
+        if self.normalizer is not None and state.get("normalizer") is not None:
             self.normalizer.load_state_dict(state["normalizer"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        if "optimizer" in state:  # absent from policy-only checkpoints (trainer ship)
+            self.optimizer.load_state_dict(state["optimizer"])

@@ -201,7 +201,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
 
     st = rollout_stats(args.checkpoint, args.dataset, num_envs=args.envs, steps=args.steps,
                        deterministic=not args.stochastic, seed=args.seed, rrd=args.rrd, png=args.png,
-                       png_every=args.png_every, force=args.force)
+                       png_every=args.png_every, force=args.force, skill=args.skill)
     t = Table(title=f"policy rollout: iteration {st['iteration']}, {args.envs} envs x {args.steps} steps"
                     f" ({'stochastic' if args.stochastic else 'mean action'})")
     for col in ("skill", "episodes (ended+running)", "mean ep. length", "fall rate", "vx [m/s]", "vx target",
@@ -266,6 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--steps", type=int, default=600, help="control steps (600 = one full episode)")
     r.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
     r.add_argument("--seed", type=int, default=123)
+    r.add_argument("--skill", default=None, metavar="NAME", help="run every episode with this skill (default: drawn at random)")
     r.add_argument("--rrd", default=None, metavar="FILE",
                    help="also write a rerun recording of the first env's trajectory (open with `rerun FILE`)")
     r.add_argument("--png", default=None, metavar="FILE",
@@ -282,11 +283,30 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     pl.set_defaults(func=cmd_plot)
 
+    sh = sub.add_parser("ship", help="package a trained run for sharing: policy-only checkpoint, its dataset and "
+                                     "hash, eval tables, learning curves, a contact sheet and a rollout recording")
+    sh.add_argument("run", help="run directory (its latest.pt) or checkpoint file")
+    sh.add_argument("--out", required=True, help="directory to write, e.g. models/bhl")
+    sh.add_argument("--dataset", default=None, help="the dataset it was trained on (default: the checkpoint's)")
+    sh.add_argument("--episodes", type=int, default=6, help="eval episodes per skill (default 6)")
+    sh.add_argument("--schedule", default=None, metavar="FILE", help="also run this schedule (e.g. schedules/walk_20s.toml)")
+    sh.add_argument("--force", action="store_true", help="replace the files of a non-empty --out")
+    sh.set_defaults(func=cmd_ship)
+
     from trainer.commands_eval import add_eval_parser, add_export_parser
 
     add_eval_parser(sub)
     add_export_parser(sub)
     return p
+
+
+def cmd_ship(args: argparse.Namespace) -> int:
+    from trainer.ship import ship
+
+    out = ship(args.run, args.out, dataset=args.dataset, episodes=args.episodes, schedule=args.schedule,
+               force=args.force)
+    print(f"wrote {out}: latest.pt, config.toml, dataset.h5/.json, curves.png, eval/, rollout.png, rollout.rrd")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

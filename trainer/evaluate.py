@@ -97,9 +97,12 @@ def load_policy(path: str | Path) -> LoadedPolicy:
         trained = [names.index(name)]
     else:
         trained = list(range(len(names)))
+    ds_path = ck.get("dataset")
+    if ds_path and not Path(ds_path).is_absolute():  # a packaged run (trainer ship): next to the checkpoint
+        ds_path = str(checkpoint_file(path).parent / ds_path)
     return LoadedPolicy(path=checkpoint_file(path), iteration=int(ck["iteration"]), robot=robot, cfg=cfg,
                         actor_critic=ac, skill_names=names, trained_skills=trained,
-                        skill_obs=cfg.train.mode != "ss", obs_dim=int(ck["obs_dim"]), dataset_path=ck.get("dataset"))
+                        skill_obs=cfg.train.mode != "ss", obs_dim=int(ck["obs_dim"]), dataset_path=ds_path)
 
 
 def load_eval_dataset(policy: LoadedPolicy, dataset: str | Path | AmpDataset | None) -> AmpDataset:

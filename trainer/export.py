@@ -259,8 +259,10 @@ def reference_sidecar(policy: LoadedPolicy, env: LocomotionEnv) -> dict[str, Any
 
 def export_env(policy: LoadedPolicy, dataset: str | Path | None = None) -> LocomotionEnv:
     """A one-simulation environment of the checkpoint's configuration (for layout, gains, nominal pose); an MT
-    policy's with its reference clips (``dataset`` or the checkpoint's)."""
-    ds = load_eval_dataset(policy, dataset) if policy.cfg.env.reference_tracking else None
+    policy's with its reference clips, a reference-speed policy's with its skills' reference speeds (both from
+    ``dataset`` or the checkpoint's)."""
+    needs = policy.cfg.env.reference_tracking or policy.cfg.env.target_vx_mode == "reference"
+    ds = load_eval_dataset(policy, dataset) if needs else None
     return make_env(policy, ds, 1, dr=False, seed=0, skills=policy.trained_skills)
 
 

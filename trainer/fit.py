@@ -655,8 +655,11 @@ def rollout_stats(
     png: str | Path | None = None,
     png_every: int = 10,
     force: bool = False,
+    skill: str | None = None,
 ) -> dict[str, Any]:
     """Run a checkpoint's policy (mean action by default) for ``steps`` control steps; summary per skill.
+
+    ``skill``: every episode runs this skill (default: skills drawn at random at each reset, as in training).
 
     Returns ``{"skills": {name: {...}}, "all": {...}}`` with ``episodes`` (finished),
     ``mean_episode_length`` (finished episodes, plus the running ones at their
@@ -677,6 +680,12 @@ def rollout_stats(
     tr.ppo.load_state_dict(ck["ppo"])
     tr.amp.load_state_dict(ck["amp"])
     env, ac = tr.env, tr.actor_critic
+    if skill is not None:
+        names = list(ck["skill_names"])
+        if skill not in names:
+            raise MotionkitError(f"unknown skill {skill!r} (the policy's skills: {', '.join(names)})", checkpoint_path)
+        env.skill_choices = np.array([names.index(skill)], dtype=np.int64)
+        env._skill_choices_x = env._x(env.skill_choices)
     env.always_terminal_value_obs = True
     obs, _ = env.reset()
     recorder = None

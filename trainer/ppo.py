@@ -417,6 +417,9 @@ class PPO:
         }
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore; a policy-only checkpoint (``trainer ship``) has no optimiser state and keeps fresh ones."""
         self.actor_critic.load_state_dict(state["actor_critic"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self._set_learning_rate(float(state["learning_rate"]))
+        if "optimizer" in state:
+            self.optimizer.load_state_dict(state["optimizer"])
+        if "learning_rate" in state:
+            self._set_learning_rate(float(state["learning_rate"]))

@@ -1,0 +1,120 @@
+"""Package a trained run for sharing: ``trainer ship RUN --out models/<robot>``.
+
+The packaged directory is itself a run directory that ``trainer eval``, ``trainer export``,
+``trainer rollout`` and ``trainer eval --schedule`` accept, small enough for a repository:
+
+``latest.pt``
+    a policy-only checkpoint: actor-critic (with its observation normalisers) and the discriminator
+    with their configuration, without optimiser states, the replay buffer or the environments' state;
+    ``dataset`` points at the ``dataset.h5`` beside it.
+``config.toml``
+    the run's configuration (as ``trainer fit`` wrote it).
+``dataset.h5``, ``dataset.json``
+    the packed dataset the policy was trained on (reference motions for eval's pose error, reference
+    speeds for ``env.target_vx_mode = "reference"``) and its sha256, name, robot and where it came from.
+``curves.png``
+    the learning curves (``trainer plot``).
+``eval/``
+    ``eval.json`` and ``eval.md`` (``trainer eval``), the walk schedule's ``schedule.json`` / ``.png``.
+``rollout.png``, ``rollout.rrd``
+    a contact sheet and a rerun recording of a rollout (``trainer rollout --png --rrd``).
+``README.md``
+    how it was trained and what it measures, written by the caller (kept when it exists).
+
+Nothing is overwritten without ``force``; every file is written to a temporary name and renamed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from motionkit.errors import MotionkitError
+from motionkit.fileio import atomic_output
+from trainer import checkpoint
+from trainer.checkpoint import atomic_torch_save
+
+POLICY_KEYS = ("format", "version", "world_size", "iteration", "wall_s", "robot", "dataset", "dataset_name",
+               "skill_names", "config", "obs_dim", "value_obs_dim", "action_dim")
+
+
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def policy_only(ck: dict[str, Any], dataset_name: str) -> dict[str, Any]:
+    """The checkpoint's policy and discriminator weights and what loading them needs, nothing else."""
+    out = {k: ck[k] for k in POLICY_KEYS if k in ck}
+    out["ppo"] = {"actor_critic": ck["ppo"]["actor_critic"]}
+    out["amp"] = {k: ck["amp"][k] for k in ("discriminator", "normalizer") if k in ck["amp"]}
+    out["replay"] = None
+    out["dataset"] = dataset_name  # resolved relative to the checkpoint's directory by load_policy
+    out["shipped"] = True
+    return out
+
+
+def ship(run: str | Path, out: str | Path, *, dataset: str | Path | None = None, episodes: int = 6,
+         schedule: str | Path | None = None, rollout_steps: int = 300, force: bool = False) -> Path:
+    """Write the packaged run ``out`` from run directory (or checkpoint) ``run``; returns ``out``."""
+    from trainer.evaluate import checkpoint_file
+
+    src = checkpoint_file(run)
+    if not src.is_file():
+        raise MotionkitError("no checkpoint (a checkpoint file, or a run directory with latest.pt)", run)
+    out = Path(out)
+    if out.exists() and any(p.name != "README.md" for p in out.iterdir()) and not force:
+        raise MotionkitError("output directory is not empty; use --force to replace its files", out)
+    out.mkdir(parents=True, exist_ok=True)
+    ck = checkpoint.load(src)
+    ds_path = Path(dataset) if dataset is not None else Path(ck.get("dataset") or "")
+    if not ds_path.is_file():
+        raise MotionkitError(f"the run's dataset {str(ds_path)!r} is not available; pass --dataset", src)
+    # the dataset and the policy-only checkpoint
+    ds_dst = out / "dataset.h5"
+    with atomic_output(ds_dst, force=True) as tmp:
+        shutil.copyfile(ds_path, tmp)
+    from motionkit.dataset import read_dataset
+
+    ds = read_dataset(ds_dst)
+    meta = {"file": ds_dst.name, "sha256": sha256_file(ds_dst), "name": ds.name, "robot": ds.robot,
+            "skills": list(ds.skill_names), "source": str(ds_path), "spec": ds.spec_path,
+            "clips": list(ds.clip_names), "clip_sha256": list(ds.clip_sha256)}
+    with atomic_output(out / "dataset.json", force=True) as tmp:
+        tmp.write_text(json.dumps(meta, indent=1) + "\n")
+    atomic_torch_save(policy_only(ck, ds_dst.name), out / "latest.pt")
+    run_dir = src.parent if src.name == "latest.pt" else src.parent
+    cfg_src = run_dir / "config.toml"
+    if cfg_src.is_file():
+        with atomic_output(out / "config.toml", force=True) as tmp:
+            shutil.copyfile(cfg_src, tmp)
+    # learning curves, metrics, a rollout
+    log = run_dir / "log.jsonl"
+    if log.is_file():
+        from trainer.plots import plot_runs
+
+        plot_runs([run_dir], out / "curves.png", force=True)
+    from trainer.evaluate import evaluate, render_markdown, write_outputs
+
+    res = evaluate([out], None, episodes=episodes)
+    write_outputs(res, out / "eval", force=True)
+    if schedule is not None:
+        from trainer.schedule import schedule_outputs
+
+        schedule_outputs(out, schedule, out / "eval", force=True)
+    from trainer.cli import main as trainer_main
+
+    walk = ["--skill", "walk"] if "walk" in ds.skill_names else []
+    code = trainer_main(["rollout", str(out), str(ds_dst), "--envs", "1", "--steps", str(rollout_steps), *walk,
+                         "--png", str(out / "rollout.png"), "--rrd", str(out / "rollout.rrd"), "--force"])
+    if code != 0:
+        raise MotionkitError("the rollout of the packaged policy failed", out)
+    return out
