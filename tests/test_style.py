@@ -41,6 +41,14 @@ def test_g1_keeps_the_human_style(clips, bvh):
     assert abs(math.degrees(sm["knee_range_diff"])) < 10.0, sm
 
 
+@pytest.mark.parametrize("robot", ["bhl", "cassie"])
+@pytest.mark.parametrize("bvh", [SFU, WALK], ids=["sfu_walk", "bandai_walk"])
+def test_swing_clearance_within_20_percent(clips, robot, bvh):
+    spec, clip, src = clips(robot, bvh)
+    sm = style_summary(style_figures(clip, spec, src))
+    assert 0.8 <= sm["clearance_ratio"] <= 1.2, sm
+
+
 @pytest.mark.parametrize("robot", ["bhl", "cassie", "digit"])
 def test_rigid_trunk_robots_follow_the_trunk_line(clips, robot):
     spec, clip, src = clips(robot, SFU)

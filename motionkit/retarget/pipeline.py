@@ -225,6 +225,35 @@ def clip_from_qpos(spec: RobotSpec, qpos: np.ndarray, fps: float, contact: np.nd
     )
 
 
+def _swing_height_correction(spec: RobotSpec, targets: Targets, qpos: np.ndarray) -> Targets:
+    """Swing-foot targets lowered by how far the first pass's lowest sole point rode above the
+    scaled human's (a foot that pitches less than its target, as Cassie's and Digit's, rides
+    higher: the target lifts the sole centre for the pitch), smoothly in time. Never raised: a
+    foot lower than the human's is one held within the leg's reach."""
+    m = spec.ik_model
+    d = mujoco.MjData(m)
+    T = qpos.shape[0]
+    z = np.empty((T, 2))
+    for t in range(T):
+        d.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(m, d)
+        z[t] = sole_heights(spec, m, d)
+    pos = dict(targets.pos)
+    hz = spec.ik.smooth_hz if spec.ik is not None else 6.0
+    for tg in spec.ik.targets:
+        if tg.name not in targets.sole_height:
+            continue
+        i = 0 if tg.keypoint.startswith("left") else 1
+        swing = lowpass((~targets.contact[:, i]).astype(float), targets.fps, hz).clip(0.0, 1.0)
+        err = lowpass(np.maximum(z[:, i] - targets.sole_height[tg.name], 0.0) * swing, targets.fps, hz) * swing
+        p = pos[tg.name].copy()
+        p[:, 2] -= err
+        sw = ~targets.contact[:, i]
+        p[sw, 2] = np.maximum(p[sw, 2], spec.ik.swing_clearance)
+        pos[tg.name] = p
+    return dataclasses.replace(targets, pos=pos)
+
+
 def refine(spec: RobotSpec, backend, targets: Targets, first: SolveResult) -> SolveResult:
     """Second pass of the two-pass smoothing ([ik] smooth_hz, refine_weight): low-pass the
     first pass's joints and re-solve from them. Backends without a ``reference`` solve
@@ -249,6 +278,8 @@ def refine(spec: RobotSpec, backend, targets: Targets, first: SolveResult) -> So
         targets = dataclasses.replace(targets, orientation_scale={
             n: np.clip(lowpass(np.asarray(v, dtype=float), targets.fps, whz), np.min(v), np.max(v))
             for n, v in targets.orientation_scale.items()})
+    if targets.sole_height:
+        targets = _swing_height_correction(spec, targets, first.qpos)
     second = backend.solve(targets, reference=ref)
     second.settings = {**first.settings, **second.settings, "passes": 2}
     return second

@@ -433,6 +433,8 @@ class Targets:
     height_ratio: float
     orientation_scale: dict[str, np.ndarray] = field(default_factory=dict)  # (T,) weight multipliers
     position_scale: dict[str, np.ndarray] = field(default_factory=dict)  # (T,) weight multipliers
+    # foot targets: (T,) height (m) the foot's lowest sole point should have (the scaled human's)
+    sole_height: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def num_frames(self) -> int:
@@ -507,6 +509,7 @@ def build_targets(h: HumanMotion, spec: RobotSpec, geom: RobotGeometry, fps: flo
     ratio = geom.straight_pelvis_height / h.straight_pelvis_height  # reported only
     by_name: dict[str, IKTarget] = {t.name: t for t in spec.ik.targets}
     pos_src: dict[str, np.ndarray] = {}
+    sole_src: dict[str, np.ndarray] = {}
     rot_src: dict[str, np.ndarray] = {}
     # One rigid trunk: no torso target, or one on the pelvis target's body (Digit's base).
     pelvis_body = next((t.body for t in spec.ik.targets if t.keypoint == "pelvis"), None)
@@ -529,6 +532,7 @@ def build_targets(h: HumanMotion, spec: RobotSpec, geom: RobotGeometry, fps: flo
                 assert frame is not None
                 frame = R.axis_rotation("Z", R.yaw_of_matrix(frame)) @ R.axis_rotation("Y", pitch)
                 half = geom.foot_half_length[SIDES[side]]
+                sole_src[t.name] = p[:, 2].copy()  # the lowest point's height, before the pitch lift
                 p[:, 2] += half * np.abs(np.sin(pitch))
                 # A swing foot the leg cannot fold to (a runner's heel kicked up to the seat, on a
                 # leg whose knee stops early) is moved out along the hip -> foot line to the reach
@@ -600,5 +604,6 @@ def build_targets(h: HumanMotion, spec: RobotSpec, geom: RobotGeometry, fps: flo
             c = contact[:, SIDES.index(t.keypoint.split("_")[0])]
             oscale[t.name] = np.where(c, 1.0, spec.ik.swing_orientation_factor)
             pscale[t.name] = np.where(c, spec.ik.stance_position_factor, 1.0)
+    sole = {n: resample_linear(np.maximum(v, 0.0), h.fps, fps) for n, v in sole_src.items()}
     return Targets(fps=fps, names=list(by_name), pos=pos, quat=quat, contact=contact, scale=s, height_ratio=ratio,
-                   orientation_scale=oscale, position_scale=pscale)
+                   orientation_scale=oscale, position_scale=pscale, sole_height=sole)
