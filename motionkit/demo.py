@@ -95,12 +95,19 @@ def main() -> None:
         print("demo: the ONNX policy does not reproduce the torch policy", file=sys.stderr)
         sys.exit(1)
 
+    shipped = PROJECT_ROOT / "models" / "bhl"
+    shown = PROJECT_ROOT / "runs" / "demo_shipped_bhl"
+    _trainer("8. the shipped BHL policy (models/bhl, trained with --config cpu) walking: recording and contact sheet",
+             ["rollout", str(shipped), str(shipped / "dataset.h5"), "--skill", "walk", "--envs", "1", "--steps", "300",
+              "--rrd", str(shown / "walk.rrd"), "--png", str(shown / "walk.png"), "--png-every", "15", "--force"])
+
     from motionkit.paths import tool_command
 
     print(f"\ndemo: clips in {out}/<robot>/, reports in {reports}/ "
           f"(quality.json, plots/, demo.rrd: open with `{tool_command('rerun')} {reports / 'demo.rrd'}`); "
           f"training run in {run}/ (latest.pt, resume.pt, log.jsonl, tb/, curves.png, rollout.rrd, rollout.png, eval/); "
-          f"exported policy {run / 'policy.onnx'} (+ policy.onnx.json sidecar)")
+          f"exported policy {run / 'policy.onnx'} (+ policy.onnx.json sidecar); the shipped policy walking: "
+          f"{shown / 'walk.png'}, `{tool_command('rerun')} {shown / 'walk.rrd'}`")
 
 
 if __name__ == "__main__":

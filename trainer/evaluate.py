@@ -692,6 +692,14 @@ def _render_method(res: dict[str, Any]) -> str:
                     txt += f" (n={stat['n']})"
                 row.append(txt)
         lines.append("| " + " | ".join(row) + " |")
+        if key is None:  # the paper's row for this robot (Table II, 5 seeds), where it has one
+            from trainer.paper_results import table2_row
+
+            ref = [table2_row(res["robot"], m, s) for m in TABLE2_METRICS for s in skills]
+            if any(v is not None for v in ref):
+                lines.append("| " + " | ".join([f"paper ({res['robot']}, 5 seeds)"] + [
+                    "–" if v is None else (f"{v:.0f}" if m == "energy" else f"{v:.2f}")
+                    for v, m in zip(ref, [m for m in TABLE2_METRICS for _ in skills])]) + " |")
         lines.append("")
 
     table2("Table II: pose error, energy, target-velocity RMSE (Sim, successful episodes)", None)
@@ -706,6 +714,12 @@ def _render_method(res: dict[str, Any]) -> str:
     if summ["sim_dr"] is not None:
         row.append(_fmt(summ["sim_dr"]["all"]["success_rate"], 2))
     lines.append("| " + " | ".join(row) + " |")
+    from trainer.paper_results import TABLE3
+
+    if runs[0]["mode"] in TABLE3:
+        sim, sim_dr = TABLE3[runs[0]["mode"]]
+        lines.append("| " + " | ".join([f"paper ({runs[0]['mode']})", f"{sim:.2f}"]
+                                       + ([f"{sim_dr:.2f}"] if summ["sim_dr"] is not None else [])) + " |")
     lines.append("")
 
     lines.append("## Per skill: success rate and mean episode length (steps)")
