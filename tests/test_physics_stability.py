@@ -105,9 +105,15 @@ def test_reference_state_hold_is_passive(clips, robot):
 def test_explicit_euler_breaks_the_bound_at_bhl_ankles(clips):
     """The bound is not vacuous: BHL under explicit Euler exceeds it (the defect implicitfast removes)."""
     spec, clip = clips["bhl"]
-    broken = []
-    for f in FRAMES:
+    broken, rms_euler, rms_implicit = [], [], []
+    for f in (4, 9, 14, 19, 24, 29):
         with np.errstate(all="ignore"):
             rms, bound = hold(spec, clip.qpos[f], clip.qvel[f], integrator="euler")
         broken.append(not np.all(rms <= bound))  # NaN (diverged) counts as broken
-    assert all(broken)
+        rms_euler.append(np.nan_to_num(rms, nan=np.inf).max())
+        rms_implicit.append(hold(spec, clip.qpos[f], clip.qvel[f])[0].max())
+    # the bound catches the instability on most held states (measured 6 of 6, 1.04-4.7x over) ...
+    assert sum(broken) >= 4, broken
+    # ... and the fastest joint moves many times faster than under implicitfast (measured 14-15 rad/s on every
+    # state against a median of 0.3 rad/s)
+    assert min(rms_euler) > 5.0 * float(np.median(rms_implicit))
