@@ -608,3 +608,30 @@ def test_rollout_table_has_no_nan_row_and_counts_running_episodes(data, capsys):
     assert trainer_main(["rollout", str(data / "run"), str(data / "bhl.h5"), "--envs", "1", "--steps", "30"]) == 0
     out = capsys.readouterr().out
     assert "nan" not in out and "no env drew skill(s)" in out and "counted as not fallen" in out
+
+
+def test_ik_solver_failure_names_the_clip_and_frame(tmp_path, capsys, monkeypatch):
+    """A QP failure inside mink is one line naming the BVH file and the frame, not "internal error"."""
+    import mink
+
+    from motionkit import cli
+    from motionkit.paths import raw_mocap_dir
+    import motionkit.retarget.mink_solver as ms
+
+    real = mink.solve_ik
+    calls = {"n": 0}
+
+    def failing(*a, **k):
+        calls["n"] += 1
+        if calls["n"] > 60:  # past the first frame's 40 iterations: a frame in the middle of the clip
+            raise mink.NoSolutionFound("daqp")
+        return real(*a, **k)
+
+    monkeypatch.setattr(ms.mink, "solve_ik", failing)
+    bvh = raw_mocap_dir() / "sfu" / "0005_Walking001.bvh"
+    rc = cli.main(["retarget", str(bvh), "--robot", "bhl", "--out", str(tmp_path / "out"), "--workers", "1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc != 0 and len(err) == 1
+    assert "0005_Walking001.bvh" in err[0] and "frame " in err[0] and "found no solution" in err[0]
+    assert "internal error" not in err[0]
+    assert not list((tmp_path / "out").rglob("*.h5"))

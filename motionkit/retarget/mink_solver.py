@@ -25,6 +25,7 @@ from motionkit.retarget.solver import (
     project_equalities,
     register,
 )
+from motionkit.errors import MotionkitError
 from motionkit.robot import RobotSpec
 
 # m, distance mink's collision avoidance keeps between the [ik] self_collision_pairs. Larger than the
@@ -59,6 +60,7 @@ class MinkSolver:
         self.posture = mink.PostureTask(m, cost=posture_costs(spec, m))
         self.posture.set_target(spec.nominal_qpos(m))
         self.limits = [mink.ConfigurationLimit(m)]
+        self._frame = 0  # the frame being solved (named in solver errors)
         # Collision avoidance on [ik] self_collision_pairs is optional here: it halves the speed.
         # The pipeline turns it on for a clip whose first solution collides (collision repair);
         # placo enforces it on every clip.
@@ -83,8 +85,13 @@ class MinkSolver:
         """One QP step; returns the largest joint change (rad)."""
         assert self.spec.ik is not None
         tasks = [*self.tasks.values(), self.posture]
-        v = mink.solve_ik(conf, tasks, dt, self.qp_solver, damping=self.spec.ik.damping,
-                          limits=limits, constraints=self.constraints)
+        try:
+            v = mink.solve_ik(conf, tasks, dt, self.qp_solver, damping=self.spec.ik.damping,
+                              limits=limits, constraints=self.constraints)
+        except Exception as e:  # mink.NoSolutionFound and QP back-end failures: name the frame, not "internal error"
+            raise MotionkitError(f"frame {self._frame}: the IK solver ({self.qp_solver}) found no solution "
+                                 f"({type(e).__name__}); the targets of this frame are out of the robot's reach "
+                                 "or inconsistent") from None
         conf.integrate_inplace(v, dt)
         return float(np.abs(v[6:]).max() * dt) if v.size > 6 else 0.0
 
@@ -116,6 +123,7 @@ class MinkSolver:
         if reference is not None:
             self.posture.set_cost(np.where(base_cost > 0, spec.ik.refine_weight, 0.0))
         for t in range(T):
+            self._frame = t
             for name, task in self.tasks.items():
                 se3[:4] = targets.quat[name][t]
                 se3[4:] = targets.pos[name][t]
