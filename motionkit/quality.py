@@ -725,7 +725,9 @@ def evaluate_clip(
 
     # ---- gait
     intervals = {s: runs(contact[:, i]) for i, s in enumerate(SIDES)}
-    gait = gait_statistics(contact, fps, sole_z, spec.step_clearance)
+    # gait figures from physical contact (sole within [gait] contact_height of the floor), as a policy's
+    # contact sensors measure it, with the step hysteresis
+    gait = gait_statistics(sole_z <= spec.contact_height, fps, sole_z, spec.step_clearance)
     duty = {s: gait.duty_factor[i] for i, s in enumerate(SIDES)}
     steps, cadence = gait.steps, gait.cadence
     if T > 1:

@@ -53,8 +53,21 @@ def _integrator(sim: dict[str, Any], toml_path: Path) -> str:
 DEFAULT_STEP_CLEARANCE = 0.02
 
 
+# A clip's foot is on the floor for the gait figures when its lowest sole point is within this height
+# (robot.toml [gait] contact_height): the physical contact a policy's contact sensors report, independent
+# of how the retargeting labelled the human's contacts.
+DEFAULT_CONTACT_HEIGHT = 0.005
+
+
+def _contact_height(gait: dict[str, Any], toml_path: Path) -> float:
+    v = gait.get("contact_height", DEFAULT_CONTACT_HEIGHT)
+    if not isinstance(v, (int, float)) or not 0.0 <= float(v) < 0.1:
+        raise ConfigError(f"[gait] contact_height must be a height in [0, 0.1) m, got {v!r}", toml_path)
+    return float(v)
+
+
 def _step_clearance(gait: dict[str, Any], toml_path: Path) -> float:
-    bad = set(gait) - {"step_clearance"}
+    bad = set(gait) - {"step_clearance", "contact_height"}
     if bad:
         raise ConfigError(f"[gait]: unknown keys {sorted(bad)}", toml_path)
     v = gait.get("step_clearance", DEFAULT_STEP_CLEARANCE)
@@ -170,6 +183,7 @@ class RobotSpec:
     substeps: int
     integrator: str  # MuJoCo integrator of every simulation (robot.toml [sim] integrator; see INTEGRATORS)
     step_clearance: float  # m, robot.toml [gait] step_clearance: a step counts once the sole rose this high
+    contact_height: float  # m, robot.toml [gait] contact_height: a clip's foot is down within this height
     scale: ScaleRule
     ik: IKSettings | None
     velocity_limit: dict[str, float] = field(default_factory=lambda: {"*": 20.0})
@@ -291,6 +305,7 @@ class RobotSpec:
             substeps=int(sim.get("substeps", 6)),
             integrator=_integrator(sim, toml_path),
             step_clearance=_step_clearance(raw.get("gait", {}), toml_path),
+            contact_height=_contact_height(raw.get("gait", {}), toml_path),
             scale=scale,
             ik=ik,
             velocity_limit=dict(raw.get("limits", {}).get("velocity", {"*": 20.0})),

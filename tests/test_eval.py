@@ -228,7 +228,8 @@ def test_gait_metrics_against_constructed_contacts(runs):
             mujoco.mj_kinematics(spec.model, data)
             sole.append(sole_heights(spec, spec.model, data))
         # steps with the sole-height hysteresis (robot.toml [gait] step_clearance)
-        expect = gait_statistics(ds.foot_contact[o:o + n], ds.fps, np.array(sole), spec.step_clearance)
+        sole = np.array(sole)  # physical contact: the sole within [gait] contact_height of the floor
+        expect = gait_statistics(sole <= spec.contact_height, ds.fps, sole, spec.step_clearance)
         assert ref[name]["double_support"] == pytest.approx(expect.double_support)
         assert ref[name]["flight"] == pytest.approx(expect.flight)
 

@@ -332,7 +332,8 @@ def episode_gait(contact: np.ndarray, fps: float, skip_s: float = 1.0, *, sole_h
 
 def reference_gait(ds: AmpDataset) -> dict[str, dict[str, float]]:
     """Per skill name: :data:`GAIT_METRICS` of its reference clips (frame-weighted mean over clips), from the
-    dataset's ``foot_contact``; empty when the dataset has none (packed before it existed)."""
+    reference states' sole heights (a foot is down within robot.toml ``[gait] contact_height``, steps with the
+    ``step_clearance`` hysteresis); empty when the dataset has no ``foot_contact`` (packed before it existed)."""
     if ds.foot_contact is None:
         return {}
     from motionkit.retarget.pipeline import sole_heights
@@ -348,7 +349,8 @@ def reference_gait(ds: AmpDataset) -> dict[str, dict[str, float]]:
         sole[t] = sole_heights(spec, m, d)
     out: dict[str, dict[str, float]] = {}
     for k, name in enumerate(ds.skill_names):
-        rows = [(episode_gait(ds.foot_contact[o:o + n], ds.fps, skip_s=0.0, sole_height=sole[o:o + n],
+        # physical contact (sole within [gait] contact_height), what the policy's contact sensors measure
+        rows = [(episode_gait(sole[o:o + n] <= spec.contact_height, ds.fps, skip_s=0.0, sole_height=sole[o:o + n],
                               clearance=spec.step_clearance), n)
                 for o, n, sk in zip(ds.clip_offsets, ds.clip_frames, ds.clip_skill) if sk == k]
         out[name] = {m: _weighted_nan_mean([r[m] for r, _ in rows], [w for _, w in rows]) for m in GAIT_METRICS}
@@ -742,7 +744,7 @@ def _render_method(res: dict[str, Any]) -> str:
     lines.append("## Gait (Sim, all episodes after their first second): policy vs the skill's reference clips")
     lines.append("")
     lines.append("Cadence in touchdowns a minute, stance and swing in s (complete phases), double support and "
-                 "flight as shares of the time; reference: the dataset's foot contacts.")
+                 "flight as shares of the time; reference: the reference states, a foot down within [gait] contact_height of the floor (physical contact, as the policy's sensors), steps counted once a sole rose [gait] step_clearance.")
     lines.append("")
     head = ["skill"] + [f"{m} {who}" for m in GAIT_METRICS for who in ("policy", "ref")]
     lines.append("| " + " | ".join(head) + " |")
