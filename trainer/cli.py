@@ -220,7 +220,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
     print(f"fall rate = falls / all episodes, the {args.envs} still running after {args.steps} steps counted as not "
           f"fallen; `trainer eval` success = episodes lasting their whole length (its own episodes, seeds and "
           f"commands, so the two measure different rollouts)"
-          + (f"; no env drew skill(s) {', '.join(unused)} (use more --envs)" if unused else ""))
+          + (f"; no env drew skill(s) {', '.join(unused)} (use more --envs)" if unused and args.skill is None else ""))
     if "rrd" in st:
         print(f"wrote {st['rrd']} ({st['rrd_frames']} frames of env 0)")
     if "png" in st:
