@@ -19,3 +19,23 @@ def _mujoco_warning(msg: str) -> None:
 
 
 mujoco.set_mju_user_warning(_mujoco_warning)
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def sfu_short_clips():
+    """{robot: (RobotSpec, clip)}: the first second of the SFU walk (120 BVH frames -> 30 at 30 Hz) retargeted
+    by the real pipeline to every robot; shared by the test modules that need real reference states."""
+    from motionkit.paths import raw_mocap_dir
+    from motionkit.retarget.pipeline import retarget_clip
+    from motionkit.robot import RobotSpec
+
+    sfu = raw_mocap_dir() / "sfu" / "0005_Walking001.bvh"
+    out = {}
+    for r in ("g1", "bhl", "cassie", "digit"):
+        spec = RobotSpec.load(r)
+        clip, _ = retarget_clip(sfu, spec, frames=(0, 120), clip_name="sfu_short", skill="walk")
+        out[r] = (spec, clip)
+    return out

@@ -13,23 +13,15 @@ from motionkit.features import (
     features_from_mjdata, rotation_vector, sequence_features, state_from_arrays, state_from_clip, state_from_mjdata,
     state_from_qpos,
 )
-from motionkit.paths import raw_mocap_dir
-from motionkit.retarget.pipeline import retarget_clip
 from motionkit.robot import RobotSpec
 
 ROBOTS = ["g1", "bhl", "cassie", "digit"]
-SFU = raw_mocap_dir() / "sfu" / "0005_Walking001.bvh"
 
 
 @pytest.fixture(scope="module")
-def clips():
-    """(RobotSpec, 30-frame clip) per robot, from the real pipeline on the first second of the SFU walk."""
-    out = {}
-    for r in ROBOTS:
-        spec = RobotSpec.load(r)
-        clip, _ = retarget_clip(SFU, spec, frames=(0, 120), clip_name="sfu_short", skill="walk")
-        out[r] = (spec, clip)
-    return out
+def clips(sfu_short_clips):
+    """(RobotSpec, 30-frame clip) per robot: the first second of the SFU walk (tests/conftest.py)."""
+    return sfu_short_clips
 
 
 def every_feature(spec: RobotSpec) -> list[str]:

@@ -26,24 +26,17 @@ import mujoco
 import numpy as np
 import pytest
 
-from motionkit.paths import raw_mocap_dir
-from motionkit.retarget.pipeline import retarget_clip
 from motionkit.robot import RobotSpec
 from trainer.env import build_model
 
 ROBOTS = ["bhl", "g1", "cassie", "digit"]
-SFU = raw_mocap_dir() / "sfu" / "0005_Walking001.bvh"
 FRAMES = (4, 14, 24)  # reference states of the first second of the SFU walk (30 frames at 30 Hz)
 
 
 @pytest.fixture(scope="module")
-def clips():
-    out = {}
-    for r in ROBOTS:
-        spec = RobotSpec.load(r)
-        clip, _ = retarget_clip(SFU, spec, frames=(0, 120), clip_name="sfu_short", skill="walk")
-        out[r] = (spec, clip)
-    return out
+def clips(sfu_short_clips):
+    """(RobotSpec, 30-frame clip) per robot: the first second of the SFU walk (tests/conftest.py)."""
+    return sfu_short_clips
 
 
 def servo_potential(kp: np.ndarray, fmax: np.ndarray, e: np.ndarray) -> float:

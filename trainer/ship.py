@@ -26,7 +26,6 @@ Nothing is overwritten without ``force``; every file is written to a temporary n
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -35,20 +34,12 @@ from typing import Any
 import torch
 
 from motionkit.errors import MotionkitError
-from motionkit.fileio import atomic_output
+from motionkit.fileio import atomic_output, sha256_file
 from trainer import checkpoint
 from trainer.checkpoint import atomic_torch_save
 
 POLICY_KEYS = ("format", "version", "world_size", "iteration", "wall_s", "robot", "dataset", "dataset_name",
                "skill_names", "config", "obs_dim", "value_obs_dim", "action_dim")
-
-
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def policy_only(ck: dict[str, Any], dataset_name: str) -> dict[str, Any]:
