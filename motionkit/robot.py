@@ -142,6 +142,11 @@ class IKSettings:
     weight_smooth_hz: float = 3.0
     max_foot_pitch: float = 0.7  # rad, foot pitch targets (relative to flat) are clamped to +-this
     swing_clearance: float = 0.01  # m, lowest target height of a foot in the air
+    # weight of the per-frame pull of each two-bone knee hinge toward the human's knee flexion (clipped
+    # to the hinge's limits), in place of the nominal posture (0: off). Position tasks barely see a knee
+    # near full extension (the hip-ankle distance changes with the square of the angle there), so
+    # without it a knee the targets want bent by 0.3 rad settles straight for a few mm of pelvis error.
+    knee_weight: float = 0.0
     # body pairs [[a, b], ...] that solvers with collision avoidance (placo) keep apart
     self_collision_pairs: tuple[tuple[str, str], ...] = ()
 
@@ -278,7 +283,7 @@ class RobotSpec:
                         raise ConfigError(f"target '{t.name}': limb and relative_to exclude each other", toml_path)
             known = {"posture_weight", "posture_weights", "smooth_hz", "refine_weight", "refine_iterations", "damping", "iterations", "max_iterations", "step_tolerance",
                      "first_frame_iterations",
-                     "swing_orientation_factor", "stance_position_factor", "weight_smooth_hz", "max_foot_pitch", "swing_clearance", "self_collision_pairs"}
+                     "swing_orientation_factor", "stance_position_factor", "weight_smooth_hz", "max_foot_pitch", "swing_clearance", "knee_weight", "self_collision_pairs"}
             bad = set(ikr) - known
             if bad:
                 raise ConfigError(f"[ik]: unknown keys {sorted(bad)}", toml_path)

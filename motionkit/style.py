@@ -142,6 +142,11 @@ def robot_torso_pitch(clip: RobotClip, spec: RobotSpec) -> np.ndarray:
 
 def robot_knee_flexion(clip: RobotClip, spec: RobotSpec) -> dict[str, np.ndarray]:
     """side -> (T,) hinge angle of the knee body of the leg's two-bone knee target (0 = straight)."""
+    return {side: q for side, (q, _) in _robot_knees(clip, spec).items()}
+
+
+def _robot_knees(clip: RobotClip, spec: RobotSpec) -> dict[str, tuple[np.ndarray, tuple[float, float]]]:
+    """side -> ((T,) |hinge angle|, the flexion the hinge's limits allow as (min, max))."""
     if spec.ik is None:
         return {}
     m = spec.ik_model
@@ -154,7 +159,12 @@ def robot_knee_flexion(clip: RobotClip, spec: RobotSpec) -> dict[str, np.ndarray
                   if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
         if not joints or m.joint(joints[0]).name not in clip.joint_names:
             continue
-        out[t.keypoint.split("_")[0]] = np.abs(clip.joint_pos[:, clip.joint_names.index(m.joint(joints[0]).name)])
+        j = joints[0]
+        lo, hi = (float(x) for x in m.jnt_range[j]) if m.jnt_limited[j] else (-np.pi, np.pi)
+        if hi < -lo:  # the knee bends towards negative angles: flexion = -q
+            lo, hi = -hi, -lo
+        allowed = (max(lo, 0.0), hi)
+        out[t.keypoint.split("_")[0]] = (np.abs(clip.joint_pos[:, clip.joint_names.index(m.joint(j).name)]), allowed)
     return out
 
 
@@ -174,15 +184,18 @@ def style_figures(clip: RobotClip, spec: RobotSpec, source: SourceStyle | None,
         out["swing_lift"][side] = {"robot": rl, "human": hl}
     rp = robot_torso_pitch(clip, spec)
     out["torso_pitch"] = {"robot": float(rp.mean()), "human": float(source.trunk_pitch.mean())}
-    knees = robot_knee_flexion(clip, spec)
+    knees = _robot_knees(clip, spec)
     out["knee_flexion"] = {}
     for i, side in enumerate(SIDES):
         if side not in knees:
             continue
-        r, h = knees[side], source.knee_flexion[:, i]
+        (r, (lo, hi)), h = knees[side], source.knee_flexion[:, i]
+        hc = np.clip(h, lo, hi)  # the human's flexion as far as the robot's knee limits allow
         out["knee_flexion"][side] = {
             "robot": {"min": float(r.min()), "max": float(r.max()), "range": float(np.ptp(r))},
             "human": {"min": float(h.min()), "max": float(h.max()), "range": float(np.ptp(h))},
+            "human_in_limits": {"min": float(hc.min()), "max": float(hc.max()), "range": float(np.ptp(hc)),
+                                "limits": [lo, hi]},
         }
     return out
 
@@ -190,7 +203,7 @@ def style_figures(clip: RobotClip, spec: RobotSpec, source: SourceStyle | None,
 def style_summary(style: dict[str, Any]) -> dict[str, float | None]:
     """Headline numbers of :func:`style_figures`: clearance and lift ratios robot / human (mean of
     the feet), torso pitch difference robot - human (rad), knee range difference robot - human
-    (rad, mean of the legs). None where a figure is missing."""
+    (rad, mean of the legs; the human's range clipped to the robot knee's limits). None where a figure is missing."""
     if not style:
         return {"clearance_ratio": None, "lift_ratio": None, "torso_pitch_diff": None, "knee_range_diff": None}
 
@@ -199,7 +212,10 @@ def style_summary(style: dict[str, Any]) -> dict[str, float | None]:
                 if v["robot"] is not None and v["human"] is not None and v["human"] > 1e-6]
         return float(np.mean(vals)) if vals else None
 
-    knees = [v["robot"]["range"] - v["human"]["range"] for v in style.get("knee_flexion", {}).values()]
+    # against the human's range clipped to the knee's limits ("as far as the robot's limits allow");
+    # reports written before that key existed compare with the unclipped range
+    knees = [v["robot"]["range"] - v.get("human_in_limits", v["human"])["range"]
+             for v in style.get("knee_flexion", {}).values()]
     tp = style["torso_pitch"]
     return {"clearance_ratio": ratio("swing_clearance"), "lift_ratio": ratio("swing_lift"),
             "torso_pitch_diff": tp["robot"] - tp["human"],

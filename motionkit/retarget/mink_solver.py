@@ -122,6 +122,16 @@ class MinkSolver:
         base_cost = posture_costs(spec, m)
         if reference is not None:
             self.posture.set_cost(np.where(base_cost > 0, spec.ik.refine_weight, 0.0))
+        # First pass: knee hinges pulled to the human's flexion ([ik] knee_weight) instead of the nominal
+        # pose; the refine pass's reference carries it.
+        knees = [(m.jnt_qposadr[m.joint(j).id], np.asarray(v)) for j, v in getattr(targets, "joint_ref", {}).items()]
+        posture_target = nominal.copy()
+        if knees and reference is None:
+            cost = base_cost.copy()
+            cost[[m.jnt_dofadr[m.joint(j).id] for j in targets.joint_ref]] = spec.ik.knee_weight
+            self.posture.set_cost(cost)
+        else:
+            knees = []
         for t in range(T):
             self._frame = t
             for name, task in self.tasks.items():
@@ -140,6 +150,10 @@ class MinkSolver:
                     if w != last.get((name, "pos")):
                         task.set_position_cost(w)
                         last[(name, "pos")] = w
+            if knees:
+                for a, v in knees:
+                    posture_target[a] = v[t]
+                self.posture.set_target(posture_target)
             if reference is not None:
                 conf.update(reference[t])
                 self.posture.set_target(reference[t])
@@ -168,7 +182,7 @@ class MinkSolver:
             self.tasks[name].set_position_cost(pweights[name])
         for name in targets.orientation_scale:
             self.tasks[name].set_orientation_cost(weights[name])
-        if reference is not None:
+        if reference is not None or knees:
             self.posture.set_cost(base_cost)
             self.posture.set_target(nominal)
         return SolveResult(qpos=qpos, settings=self.settings())

@@ -435,6 +435,9 @@ class Targets:
     position_scale: dict[str, np.ndarray] = field(default_factory=dict)  # (T,) weight multipliers
     # foot targets: (T,) height (m) the foot's lowest sole point should have (the scaled human's)
     sole_height: dict[str, np.ndarray] = field(default_factory=dict)
+    # knee hinges of two-bone limb targets: joint name -> (T,) the human's knee flexion (rad, the
+    # hinge's sign, clipped to its limits); the solvers pull the hinge to it at [ik] knee_weight
+    joint_ref: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def num_frames(self) -> int:
@@ -605,5 +608,45 @@ def build_targets(h: HumanMotion, spec: RobotSpec, geom: RobotGeometry, fps: flo
             oscale[t.name] = np.where(c, 1.0, spec.ik.swing_orientation_factor)
             pscale[t.name] = np.where(c, spec.ik.stance_position_factor, 1.0)
     sole = {n: resample_linear(np.maximum(v, 0.0), h.fps, fps) for n, v in sole_src.items()}
+    joint_ref = {j: resample_linear(v, h.fps, fps) for j, v in knee_references(h, spec).items()}
     return Targets(fps=fps, names=list(by_name), pos=pos, quat=quat, contact=contact, scale=s, height_ratio=ratio,
-                   orientation_scale=oscale, position_scale=pscale, sole_height=sole)
+                   orientation_scale=oscale, position_scale=pscale, sole_height=sole, joint_ref=joint_ref)
+
+
+def knee_hinge(m: mujoco.MjModel, body: str) -> int | None:
+    """The first limited hinge joint of ``body`` (a two-bone limb's middle body), or None."""
+    b = m.body(body).id
+    for j in range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b]):
+        if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE:
+            return j
+    return None
+
+
+def human_knee_flexion(h: HumanMotion, side: str) -> np.ndarray:
+    """(T,) the human's knee flexion (rad): the angle between thigh (hip -> knee) and shin (knee -> ankle)."""
+    a = h.points[f"{side}_knee"] - h.points[f"{side}_hip"]
+    b = h.points[f"{side}_ankle"] - h.points[f"{side}_knee"]
+    c = np.sum(a * b, axis=-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1)).clip(1e-12)
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def knee_references(h: HumanMotion, spec: RobotSpec) -> dict[str, np.ndarray]:
+    """Knee hinge joint name -> (T,) the human's flexion at the source rate, with the hinge's sign
+    (the side of its range that is larger: knees bend one way) and clipped to its limits: the
+    flexion the robot can copy. Only for knee targets (two-bone limbs ending at a knee keypoint) with
+    a hinge joint on their body, and only when [ik] knee_weight > 0."""
+    if spec.ik is None or spec.ik.knee_weight <= 0:
+        return {}
+    m = spec.ik_model
+    out = {}
+    for t in spec.ik.targets:
+        if t.limb is None or t.keypoint not in ("left_knee", "right_knee"):
+            continue
+        j = knee_hinge(m, t.body)
+        if j is None or f"{t.keypoint.split('_')[0]}_hip" not in h.points:
+            continue
+        lo, hi = (m.jnt_range[j] if m.jnt_limited[j] else (-np.pi, np.pi))
+        sign = 1.0 if hi >= -lo else -1.0
+        flex = human_knee_flexion(h, t.keypoint.split("_")[0])
+        out[m.joint(j).name] = np.clip(sign * flex, lo, hi)
+    return out
