@@ -42,7 +42,7 @@ import mujoco
 import numpy as np
 
 from motionkit.errors import ConfigError, MotionkitError
-from motionkit.retarget.solver import clamp_step, common_settings, posture_costs, project_equalities
+from motionkit.retarget.solver import clamp_step, collision_geom_pairs, common_settings, posture_costs, project_equalities
 from motionkit.retarget.solver import SolveResult, initial_qpos, register
 from motionkit.robot import RobotSpec
 from motionkit.urdf import ball_to_xyz, equality_frames, robot_urdf, xyz_to_ball
@@ -187,7 +187,7 @@ class PlacoSolver:
     name = "placo"
 
     def __init__(self, spec: RobotSpec, iterations: int | None = None, self_collision: bool = True,
-                 collision_margin: float = 0.005, collision_trigger: float = 0.05):
+                 collision_margin: float = 0.005, collision_trigger: float = 0.05, precheck: bool = True):
         if spec.ik is None:
             raise ValueError(f"robot {spec.name} has no [ik] section")
         placo = _load_placo()
@@ -270,6 +270,11 @@ class PlacoSolver:
         self.ref_task = solver.add_joints_task()
         self.ref_task.set_joints({j: 0.0 for j in self.ref_joints})
         self.ref_task.configure("reference", "soft", 0.0)
+        # First-pass pull of the knee hinges to the human's flexion (Targets.joint_ref, [ik] knee_weight).
+        self.knee_task = solver.add_joints_task()
+        self.knee_task.set_joints({})
+        self.knee_task.configure("knee_ref", "soft", 0.0)
+        self.urdf_joint = {self.pm.source[j]: j for j in self.joint_names}
         solver.add_regularization_task(ik.damping)
 
         # Closed chains.
@@ -307,6 +312,17 @@ class PlacoSolver:
         self.collision_margin = collision_margin
         self.collision_trigger = collision_trigger
         self.fallbacks = 0
+        # Collision pre-check (see _step): the pairs' MuJoCo collision geoms, their bounding spheres.
+        self.precheck = precheck
+        self.precheck_skipped = 0  # collision steps solved without the constraint (clear after the step)
+        self.precheck_steps = 0
+        gp = [(m.geom(a).id, m.geom(b).id) for A, B in collision_geom_pairs(m, self.pairs) for a in A for b in B]
+        self._ga = np.array([a for a, _ in gp], dtype=int)
+        self._gb = np.array([b for _, b in gp], dtype=int)
+        self._rb = m.geom_rbound[self._ga] + m.geom_rbound[self._gb] if gp else np.zeros(0)
+        self._cdata = mujoco.MjData(m)
+        self._cq = np.zeros(m.nq)
+        self._ft = np.zeros(6)
 
         joints = list(spec.hinge_joints)
         self.hinge_q = spec.qpos_indices(joints, m)
@@ -340,6 +356,22 @@ class PlacoSolver:
         self.coupling.A = A
         self.coupling.b = b
 
+    def _clear(self) -> bool:
+        """Whether the robot's state keeps every geom pair of the self-collision pairs at least
+        ``collision_margin`` apart: MuJoCo distances (meshes as convex hulls, as placo's hpp-fcl
+        hulls), pairs whose bounding spheres are farther apart than that skipped."""
+        if not len(self._ga):
+            return True
+        m, d = self.model, self._cdata
+        d.qpos[:] = self.pm.to_mujoco(self.pm.robot.state.q, self._cq)
+        mujoco.mj_kinematics(m, d)
+        thr = self.collision_margin
+        gap = np.linalg.norm(d.geom_xpos[self._ga] - d.geom_xpos[self._gb], axis=1) - self._rb
+        for k in np.flatnonzero(gap < thr):
+            if mujoco.mj_geomDistance(m, d, int(self._ga[k]), int(self._gb[k]), thr, self._ft) < thr:
+                return False
+        return True
+
     def _step(self, collide: bool = False) -> float:
         """One QP step applied to the robot state; returns the largest joint change.
 
@@ -347,8 +379,23 @@ class PlacoSolver:
         after a frame's last step is output, and that state is guarded by the last
         step's (linearised) constraint alone, so the solver asks for it on the last
         steps only: the distance queries are most of a step's cost.
+
+        With ``precheck`` (default) a collision step is first solved without the constraint
+        (a fifth of the cost); when the result keeps every pair ``collision_margin`` apart
+        (``_clear``) it stands (the constraint would have held anyway), else the step is solved
+        again from the same state with the constraint.
         """
         self._update_coupling()
+        if collide and self.pairs and self.precheck:
+            self.precheck_steps += 1
+            x0 = self.pm.robot.state.q.copy()
+            dq = self.solver.solve(True)
+            self.pm.robot.update_kinematics()
+            if self._clear():
+                self.precheck_skipped += 1
+                return float(np.abs(dq[6:]).max()) if dq.size > 6 else 0.0
+            self.pm.robot.state.q = x0
+            self.pm.robot.update_kinematics()
         c = None
         if collide and self.pairs:
             c = self.solver.add_avoid_self_collisions_constraint()
@@ -402,6 +449,10 @@ class PlacoSolver:
         oscale = {n: targets.orientation_scale[n] for n in self.rot_tasks if n in targets.orientation_scale}
         pscale = {n: targets.position_scale[n] for n in self.pos_tasks if n in targets.position_scale}
         last: dict[str, float] = {}
+        knees = [(self.urdf_joint[j], np.asarray(v)) for j, v in getattr(targets, "joint_ref", {}).items()
+                 if j in self.urdf_joint] if reference is None else []
+        if knees:
+            self.knee_task.configure("knee_ref", "soft", ik.knee_weight ** 2)
         if reference is not None:
             w = float(getattr(ik, "refine_weight", 1.0)) ** 2
             for task, name, _ in self.posture:
@@ -422,6 +473,8 @@ class PlacoSolver:
                     task.target = pos[n][t]
                 for n, task in self.rel_rot.items():
                     task.R_a_b = rot[n][t]
+                if knees:
+                    self.knee_task.set_joints({j: float(v[t]) for j, v in knees})
                 if reference is not None:
                     x = pm.to_placo(reference[t])
                     robot.state.q = x
@@ -462,6 +515,9 @@ class PlacoSolver:
                 if progress is not None:
                     progress(1)
         finally:
+            if knees:
+                self.knee_task.set_joints({})
+                self.knee_task.configure("knee_ref", "soft", 0.0)
             for n in pscale:
                 self.pos_tasks[n].configure(f"{n}_pos", "soft", self.pos_weight[n] ** 2)
             if reference is not None:
