@@ -9,6 +9,7 @@
     trainer eval RUN_OR_CHECKPOINT --schedule FILE.toml [--dr] [--out DIR] [--rrd FILE]
     trainer export RUN_OR_CHECKPOINT --format onnx|torchscript [--out FILE] [--force]
     trainer plot RUN [RUN ...] --out FILE.png [--label NAME ...] [--smooth N] [--force]
+    trainer diagnose RUN [--dataset DATASET.h5] [--top N] [--newest N]
 
 Exit status: 0 done; 2 a user error (bad dataset, config, arguments), one line
 on stderr; 3 training stopped on non-finite physics or losses or a diverged update (the last good
@@ -293,6 +294,14 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--force", action="store_true", help="replace the files of a non-empty --out")
     sh.set_defaults(func=cmd_ship)
 
+    dg = sub.add_parser("diagnose", help="which discriminator features tell the policy apart from the references "
+                                         "(posture offsets, vibration), per skill, from a run's replay buffer")
+    dg.add_argument("run", help="run directory (its resume.pt) or a full checkpoint file")
+    dg.add_argument("--dataset", default=None, help="the dataset it was trained on (default: the run's)")
+    dg.add_argument("--top", type=int, default=8, help="features listed per skill (default 8)")
+    dg.add_argument("--newest", type=int, default=60_000, help="newest replay-buffer windows compared (default 60000)")
+    dg.set_defaults(func=cmd_diagnose)
+
     from trainer.commands_eval import add_eval_parser, add_export_parser
 
     add_eval_parser(sub)
@@ -306,6 +315,32 @@ def cmd_ship(args: argparse.Namespace) -> int:
     out = ship(args.run, args.out, dataset=args.dataset, episodes=args.episodes, schedule=args.schedule,
                force=args.force)
     print(f"wrote {out}: latest.pt, config.toml, dataset.h5/.json, curves.png, eval/, rollout.png, rollout.rrd")
+    return 0
+
+
+def cmd_diagnose(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from trainer.diagnose import diagnose_run
+
+    res = diagnose_run(args.run, args.dataset, newest=args.newest)
+    con = Console(width=140, highlight=False)
+    for skill, gaps in res.gaps.items():
+        n_ref, n_pol = res.samples[skill]
+        t = Table(title=f"{skill}: iteration {res.iteration}, {n_ref} reference vs {n_pol} policy windows "
+                        f"(newest frame)")
+        for col in ("feature", "reference mean ± std", "policy mean ± std", "|Δmean|/std_ref", "std_pol/std_ref"):
+            t.add_column(col, justify="left" if col == "feature" else "right")
+        for g in gaps[: args.top]:
+            t.add_row(g.name, f"{g.ref_mean:.3f} ± {g.ref_std:.3f}", f"{g.pol_mean:.3f} ± {g.pol_std:.3f}",
+                      f"{g.smd:.2f}", f"{g.std_ratio:.2f}")
+        vib = sorted(gaps, key=lambda g: -g.std_ratio)[:3]
+        con.print(t)
+        con.print("  most vibrating: " + ", ".join(f"{g.name} x{g.std_ratio:.1f}" for g in vib))
+    missing = [s for s in res.samples if s not in res.gaps]
+    if missing:
+        con.print(f"no policy windows of {', '.join(missing)} in the newest {args.newest}")
     return 0
 
 
