@@ -30,6 +30,7 @@ from motionkit import rotations as R
 from motionkit.clip import SCHEMA, RobotClip, read_clip
 from motionkit.errors import ConfigError, MotionkitError, SchemaError
 from motionkit.retarget.pipeline import equality_residual, sole_heights
+from motionkit.retarget.post import floor_point_speed
 from motionkit.robot import RobotSpec
 
 SIDES = ("left", "right")
@@ -153,6 +154,9 @@ class QualitySeries:
     sole_z: np.ndarray  # (T, 2) m, lowest sole point of each foot
     sole_centre: np.ndarray  # (T, 2, 3) m, mean of each foot's sole points, world
     foot_speed: np.ndarray  # (T, 2) m/s, horizontal speed of the sole centre (central differences)
+    # (T, 2) m/s, the skating check's speed of the sole points on the floor over t -> t + 1 (NaN where the
+    # foot has no sole point within the contact height at both ends, and at the last frame)
+    floor_speed: np.ndarray
     contact: np.ndarray  # (T, 2) bool, clip.foot_contact
     penetration: np.ndarray  # (T,) m, deepest sole point or collision geom below the floor (>= 0)
     self_collision: np.ndarray  # (T,) m, deepest counted self-contact (>= 0)
@@ -177,7 +181,7 @@ class QualityReport:
     passed: bool
     reasons: list[str]
     checks: dict[str, bool]  # check -> passed
-    # foot skating: sole-centre horizontal speed while in contact (m/s), per foot
+    # foot skating: horizontal speed of the sole points on the floor while in contact (m/s), per foot
     skating_mean: dict[str, float]
     skating_p95: dict[str, float]
     skating_max: dict[str, float]
@@ -531,6 +535,7 @@ def evaluate_clip(
     # ---- per-frame kinematics and collisions
     sole_z = np.empty((T, 2))
     centre = np.empty((T, 2, 3))
+    soles = [np.empty((T, len(ctx.points[i]), 3)) for i in range(2)]
     feet_pos = np.empty((T, 2, 3))
     geom_pen = np.zeros(T)
     geom_pen_body = np.full(T, -1)
@@ -545,7 +550,8 @@ def evaluate_clip(
         sole_z[t] = sole_heights(spec, m, d)
         for i, b in enumerate(ctx.feet):
             Rb = d.xmat[b].reshape(3, 3)
-            centre[t, i] = d.xpos[b] + ctx.points[i].mean(axis=0) @ Rb.T
+            soles[i][t] = d.xpos[b] + ctx.points[i] @ Rb.T
+            centre[t, i] = soles[i][t].mean(axis=0)
             feet_pos[t, i] = d.xpos[b]
         mujoco.mj_collision(m, d)
         n = d.ncon
@@ -602,12 +608,18 @@ def evaluate_clip(
              f"(penetration.max_depth) at frame {worst_t} ({worst_body}); {pen_share:.0%} of frames below the floor")
 
     # ---- foot skating
+    # the speed of the sole points on the floor (a foot rolling over heel or toe reads ~0), over the
+    # intervals the foot is labelled in contact and has a sole point within [gait] contact_height at
+    # both ends
     contact = np.asarray(clip.foot_contact, dtype=bool)
-    step = np.linalg.norm(np.diff(centre[:, :, :2], axis=0), axis=-1) * fps  # (T-1, 2)
+    step = np.zeros((max(T - 1, 0), 2))
+    floor = np.zeros((max(T - 1, 0), 2), dtype=bool)
+    for i in range(2):
+        step[:, i], floor[:, i] = floor_point_speed(soles[i], fps, spec.contact_height)
     sk_mean, sk_p95, sk_max, sk_n = {}, {}, {}, {}
     skate_flags = np.zeros(T, dtype=bool)
     for i, side in enumerate(SIDES):
-        both = contact[:-1, i] & contact[1:, i]
+        both = contact[:-1, i] & contact[1:, i] & floor[:, i]
         v = step[both, i]
         sk_n[side] = int(v.size)
         sk_mean[side] = float(v.mean()) if v.size else 0.0
@@ -758,8 +770,10 @@ def evaluate_clip(
         style = style_figures(clip, spec, source, sole_z)
 
     speed_c = np.linalg.norm(np.gradient(centre[:, :, :2], 1.0 / fps, axis=0), axis=-1) if T > 1 else np.zeros((T, 2))
+    floor_speed = np.full((T, 2), np.nan)
+    floor_speed[:-1] = np.where(floor, step, np.nan)
     series = QualitySeries(
-        sole_z=sole_z, sole_centre=centre, foot_speed=speed_c, contact=contact,
+        sole_z=sole_z, sole_centre=centre, foot_speed=speed_c, floor_speed=floor_speed, contact=contact,
         penetration=pen, self_collision=self_depth, jerk_spikes=spikes,
     )
     return QualityReport(
@@ -881,7 +895,7 @@ def plot_report(
 ) -> list[Path]:
     """Write ``OUT/<robot>/<clip>_feet.png`` and ``OUT/<robot>/<clip>_joints.png`` (matplotlib Agg).
 
-    Feet: contact pattern, lowest sole height, sole-centre horizontal speed,
+    Feet: contact pattern, lowest sole height, horizontal speed of the sole points on the floor (and, faint, of the sole centre),
     penetration and self-collision depth, with flagged frames shaded red.
     Joints: one panel per joint group, each joint's position normalised to its
     range (0 = lower limit, 1 = upper limit), so violations leave the band.
@@ -925,9 +939,9 @@ def plot_report(
                      f"cadence {report.cadence or 0:.0f} steps/min)", fontsize=9)
     for i, side in enumerate(SIDES):
         axs[1].plot(t, s.sole_z[:, i] * 1e3, color=colors[side], label=side)
-        speed = np.where(s.contact[:, i], s.foot_speed[:, i], np.nan)
+        speed = np.where(s.contact[:, i], s.floor_speed[:, i], np.nan)
         axs[2].plot(t, s.foot_speed[:, i], color=colors[side], alpha=0.3, lw=0.8)
-        axs[2].plot(t, speed, color=colors[side], label=f"{side} (in contact)")
+        axs[2].plot(t, speed, color=colors[side], label=f"{side} floor points (in contact)")
     axs[1].axhline(0, color="k", lw=0.8)
     axs[1].axhline(-thr.penetration_max_depth * 1e3, color="tab:red", ls="--", lw=0.8)
     axs[1].set_ylabel("lowest sole [mm]")

@@ -516,3 +516,62 @@ def test_random_policy_is_not_a_gait():
         lifted = gait_statistics(c, fps, h, spec.step_clearance)
         assert lifted.cadence is None or lifted.cadence < 60.0, (i, lifted)
     assert np.median(raw_cadence) > 200.0  # counting contact onsets calls the flicker a fast gait (measured 250-430)
+
+
+def _rotate_about(qpos: np.ndarray, ra: int, point: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """``qpos`` with the whole robot (free root) turned by ``angle`` about the world line through ``point``."""
+    q = qpos.copy()
+    k = axis / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    Rm = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+    q[ra:ra + 3] = point + Rm @ (qpos[ra:ra + 3] - point)
+    rq = np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * k])
+    q[ra + 3:ra + 7] = R.quat_mul(rq, qpos[ra + 3:ra + 7])
+    return q
+
+
+@needs_robot
+def test_skating_rolling_foot_reads_zero():
+    """A foot rolling about its toe edge on the floor (heel rising 0 -> ~9 cm and back twice a second)
+    does not skate: the toe edge stands still, though the sole centre moves at up to ~0.2 m/s."""
+    spec = spec_of(PREFERRED)
+    m = spec.ik_model
+    d = mujoco.MjData(m)
+    ra = root_addr(spec)
+    q0 = clean_qpos(spec, 1)[0]
+    d.qpos[:] = q0
+    mujoco.mj_kinematics(m, d)
+    b = m.body(spec.feet["left"].body).id
+    pts = d.xpos[b] + spec.feet["left"].points @ d.xmat[b].reshape(3, 3).T
+    fwd = pts[:, 0]
+    toe = pts[fwd >= fwd.max() - 1e-6]  # the front edge (G1, BHL, Digit: two corners; Cassie: one)
+    assert np.abs(pts[:, 2]).max() < 1e-6, "the nominal foot is not flat on the floor"
+    pivot = toe.mean(axis=0)
+    axis = np.array([0.0, 1.0, 0.0])  # heel up: turn about +y through the toe edge
+    angle = 0.35 * (1 - np.cos(2 * np.pi * 2.0 * np.arange(T) / FPS))  # 0 .. 0.7 rad
+    qpos = np.stack([_rotate_about(q0, ra, pivot, axis, a) for a in angle])
+    contact = np.zeros((T, 2), dtype=bool)
+    contact[:, 0] = True
+    rep = evaluate_clip(make_clip(spec, qpos, contact), spec)
+    assert rep.skating_samples["left"] == T - 1
+    assert rep.skating_p95["left"] < 1e-3 and rep.skating_max["left"] < 1e-3
+    assert rep.checks["skating"]
+    # the sole centre's speed, what the check measured before, is well above the threshold
+    assert np.nanmax(rep.series.foot_speed[:, 0]) > 0.15
+
+
+@needs_robot
+def test_skating_lifted_foot_not_counted():
+    """A foot labelled in contact but 3 cm above the floor (no sole point within the contact height)
+    is not counted, however fast it moves."""
+    spec = spec_of(PREFERRED)
+    qpos = clean_qpos(spec)
+    qpos[:, root_addr(spec)] += 0.3 * np.arange(T) / FPS
+    qpos[:, root_addr(spec) + 2] += 0.03
+    rep = evaluate_clip(make_clip(spec, qpos, both_contact()), spec)
+    assert rep.skating_samples == {"left": 0, "right": 0}
+    assert rep.skating_max == {"left": 0.0, "right": 0.0} and rep.checks["skating"]
+    # 3 mm up (within the 5 mm contact height): counted, a slide at 0.3 m/s
+    qpos[:, root_addr(spec) + 2] -= 0.027
+    rep = evaluate_clip(make_clip(spec, qpos, both_contact()), spec)
+    assert rep.skating_p95["left"] == pytest.approx(0.3, rel=1e-6) and not rep.checks["skating"]

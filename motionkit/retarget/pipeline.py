@@ -57,6 +57,16 @@ def sole_heights(spec: RobotSpec, model: mujoco.MjModel, data: mujoco.MjData) ->
     return out
 
 
+def sole_points(spec: RobotSpec, model: mujoco.MjModel, data: mujoco.MjData) -> list[np.ndarray]:
+    """Each foot's (left, right) sole points ``(P, 3)`` in the world for the kinematics in ``data``."""
+    out = []
+    for side in ("left", "right"):
+        f = spec.feet[side]
+        b = model.body(f.body).id
+        out.append(data.xpos[b] + f.points @ data.xmat[b].reshape(3, 3).T)
+    return out
+
+
 def equality_residual(model: mujoco.MjModel, data: mujoco.MjData) -> float:
     """Largest absolute equality-constraint residual (0 for models without equalities)."""
     if model.neq == 0:
@@ -112,6 +122,7 @@ def finish_clip(
     hand_b = [m.body(spec.hands[s]).id for s in ("left", "right") if s in spec.hands]
     sites = [m.site(tg.site).id for tg in spec.ik.targets]
     foot_z = np.empty((T, 2))
+    soles = [np.empty((T, len(spec.feet[s].points), 3)) for s in ("left", "right")]
     feet = np.empty((T, 2, 3))
     hands = np.empty((T, len(hand_b), 3))
     site_pos = np.empty((T, len(sites), 3))
@@ -121,6 +132,8 @@ def finish_clip(
         d.qpos[:] = qpos[t]
         mujoco.mj_kinematics(m, d)
         foot_z[t] = sole_heights(spec, m, d)
+        for i, pts in enumerate(sole_points(spec, m, d)):
+            soles[i][t] = pts
         feet[t] = d.xpos[feet_b]
         hands[t] = d.xpos[hand_b]
         site_pos[t] = d.site_xpos[sites]
@@ -130,13 +143,15 @@ def finish_clip(
     off = post.ground_offsets(foot_z, targets.contact)
     qpos[:, ra + 2] += off
     foot_z += off[:, None]
-    for arr in (feet, hands, site_pos):
+    for arr in (feet, hands, site_pos, *soles):
         arr[..., 2] += off.reshape((-1,) + (1,) * (arr.ndim - 2))
-    # A foot the human had in the air that ends slow and on the floor is touching it; a foot the
-    # human had down that is clearly off the floor (the robot's trailing foot lifts a frame early
-    # while its leading foot lands) is not.
-    speed = np.linalg.norm(np.gradient(feet[..., :2], 1.0 / targets.fps, axis=0), axis=-1) if T > 1 else 0 * foot_z
-    contact = (targets.contact & (foot_z < post.CONTACT_LIFT_HEIGHT)) | ((foot_z < post.CONTACT_TOUCH_HEIGHT) & (speed < 0.3))
+    # Contact labels from the robot's own feet (docs/formats.md): a sole point within [gait]
+    # contact_height of the floor that does not slide faster than validate's skating threshold
+    # (planted, or rolling over heel or toe); the human's label only where that speed is undefined.
+    from motionkit.quality import Thresholds  # here: motionkit.quality imports this module
+
+    contact = post.physical_contact(soles, targets.fps, spec.contact_height,
+                                    Thresholds.default().skating_max_p95, targets.contact)
     resid, resid_rot = target_residuals(spec, site_pos, site_mat, targets)
 
     qvel = post.qvel_from_qpos(m, qpos, targets.fps)

@@ -11,11 +11,6 @@ import numpy as np
 
 from motionkit import rotations as R
 
-# Robot-side contact labels (pipeline.finish_clip): a foot the human has in the air counts as in
-# contact below CONTACT_TOUCH_HEIGHT (and slow); a foot the human has down stops counting above
-# CONTACT_LIFT_HEIGHT (m, lowest sole point above the floor).
-CONTACT_TOUCH_HEIGHT = 0.002
-CONTACT_LIFT_HEIGHT = 0.005
 
 
 def num_resampled(T: int, fps_in: float, fps_out: float) -> int:
@@ -102,3 +97,71 @@ def vec_to_local(v: np.ndarray, heading: np.ndarray) -> np.ndarray:
     """World vectors (T, 3) into the heading frame."""
     return np.einsum("tji,tj->ti", heading, v)
 
+
+
+def floor_point_speed(points: np.ndarray, fps: float, height: float) -> tuple[np.ndarray, np.ndarray]:
+    """Horizontal speed of the sole points of one foot that are on the floor, per interval t -> t + 1.
+
+    ``points`` ``(T, P, 3)``: the foot's sole points (robot.toml ``[feet] points``) in the world at
+    each frame; ``height``: the contact height (m, robot.toml ``[gait] contact_height``). A point is
+    on the floor within ``height`` of z = 0. Over an interval, the floor points are those on the floor
+    at both ends; when there is none although the foot has a point on the floor at both ends (the
+    contact passed from one edge of the sole to another within the interval), the point that stays
+    lowest over the interval (smallest max(z[t], z[t + 1])) stands in. The speed is
+    ``|xy[t + 1] - xy[t]| * fps`` of the mean of those points: a foot rolling over its heel or toe
+    edge reads ~0 (that edge does not move), a foot sliding flat reads its sliding speed.
+
+    Returns ``(speed, on_floor)``, both ``(T - 1,)``: speed in m/s (0 where not on the floor) and
+    whether the foot has a sole point on the floor at both ends of the interval.
+    """
+    p = np.asarray(points, dtype=float)
+    if p.ndim != 3 or p.shape[-1] != 3:
+        raise ValueError(f"points must be (T, P, 3), got shape {p.shape}")
+    T = p.shape[0]
+    if T < 2:
+        return np.zeros(0), np.zeros(0, dtype=bool)
+    low = p[..., 2] <= height  # (T, P)
+    a, b = p[:-1], p[1:]
+    on_floor = low[:-1].any(axis=1) & low[1:].any(axis=1)
+    both = low[:-1] & low[1:]  # (T-1, P)
+    lowest = np.argmin(np.maximum(a[..., 2], b[..., 2]), axis=1)
+    none = ~both.any(axis=1)
+    both[none, lowest[none]] = True
+    w = both.astype(float)
+    w /= w.sum(axis=1, keepdims=True)
+    step = np.einsum("tp,tpk->tk", w, b[..., :2] - a[..., :2])
+    speed = np.linalg.norm(step, axis=-1) * fps
+    return np.where(on_floor, speed, 0.0), on_floor
+
+
+def physical_contact(points, fps: float, height: float, max_speed: float, human: np.ndarray) -> np.ndarray:
+    """Robot foot-contact labels ``(T, 2)`` from the feet's own motion (pipeline.finish_clip).
+
+    ``points``: left and right foot's sole points in the world, each ``(T, P, 3)``; ``height``: the contact height
+    (robot.toml ``[gait] contact_height``); ``max_speed``: the skating threshold (quality.toml
+    ``[skating] max_p95``); ``human`` ``(T, 2)``: the human's contact labels.
+
+    A foot is in contact at frame t when its lowest sole point is within ``height`` of the floor and
+    its floor points (:func:`floor_point_speed`) move slower than ``max_speed`` over each interval
+    next to t (t - 1 -> t, t -> t + 1) that has the foot on the floor at both ends: planted, or
+    rolling over its heel or toe. A foot on the floor whose floor points slide faster over either
+    interval (a slip, or a swing brushing the floor before a touchdown) is not, so two consecutive
+    contact frames never enclose a slide. The human label decides only where the speed is not
+    defined: a frame on the floor whose neighbours are both off it (or a one-frame clip).
+    """
+    feet = [np.asarray(f, dtype=float) for f in points]
+    human = np.asarray(human, dtype=bool)
+    T = feet[0].shape[0]
+    out = np.zeros((T, 2), dtype=bool)
+    for i, p in enumerate(feet):
+        low = p[..., 2].min(axis=-1) <= height
+        speed, on = floor_point_speed(p, fps, height)
+        sliding = on & (speed >= max_speed)  # (T - 1,)
+        measured = np.zeros(T, dtype=bool)
+        slides = np.zeros(T, dtype=bool)
+        measured[:-1] |= on
+        measured[1:] |= on
+        slides[:-1] |= sliding
+        slides[1:] |= sliding
+        out[:, i] = low & np.where(measured, ~slides, human[:, i])
+    return out
