@@ -13,14 +13,16 @@
 
 Exit status: 0 done; 2 a user error (bad dataset, config, arguments), one line
 on stderr; 3 training stopped on non-finite physics or losses or a diverged update (the last good
-checkpoint is kept); 130 interrupted (the last checkpoint is kept).
+checkpoint is kept); 130 interrupted by Ctrl-C, SIGINT or SIGTERM (the last checkpoint is kept).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -41,6 +43,30 @@ def _fmt(v: float, spec: str = ".3f") -> str:
 
 def _si(v: float) -> str:
     return f"{v / 1000:.1f}k" if v >= 1000 else f"{v:.0f}"
+
+
+@contextlib.contextmanager
+def _stop_on_signals():
+    """SIGTERM (``kill PID``, a job scheduler) stops training as Ctrl-C does: exit 130, last checkpoint kept.
+
+    So does a SIGINT that arrives ignored: a shell starts ``trainer fit ... &`` with SIGINT ignored, and
+    ``kill -INT`` would otherwise do nothing. Only in the main thread (signal handlers live there).
+    """
+    def stop(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    import threading
+
+    old: dict[int, object] = {}
+    if threading.current_thread() is threading.main_thread():
+        old[signal.SIGTERM] = signal.signal(signal.SIGTERM, stop)
+        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+            old[signal.SIGINT] = signal.signal(signal.SIGINT, stop)
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
@@ -180,7 +206,8 @@ def _fit(args: argparse.Namespace, cfg: TrainConfig, ck: dict | None, dataset: P
             f"{st.wall_s:7.1f} s")
 
     try:
-        trainer.run(show)
+        with _stop_on_signals():
+            trainer.run(show)
     except TrainingError as e:
         where = f" (rank {parallel.rank})" if parallel.enabled else ""
         print(f"trainer: error{where}: {e}", file=sys.stderr)
