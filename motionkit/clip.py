@@ -45,6 +45,11 @@ DATASETS: dict[str, tuple[tuple[str, ...], str]] = {
     "ik_residual_rot": (("T", "K"), "rad, orientation error per target (0 without an orientation objective)"),
     "constraint_residual": (("T",), "max |equality residual| per frame"),
 }
+# Optional datasets: written when the clip has them, read when the file has them (files written
+# before they existed lack them), checked like the required ones when present.
+OPTIONAL_DATASETS: dict[str, tuple[tuple[str, ...], str]] = {
+    "source_contact": (("T", "F"), "bool, the source motion's foot contact resampled to the clip rate"),
+}
 ATTRS = (
     "schema", "schema_version", "robot", "clip", "joint_names", "target_names", "fps",
     "source_path", "source_sha256", "source_frames", "model_sha256", "skeleton", "solver", "solver_settings", "skill",
@@ -89,6 +94,10 @@ class RobotClip:
     solver_settings: dict[str, Any] = field(default_factory=dict)
     skill: str = ""
     motionkit_version: str = __version__
+    # (T, 2) bool, the source (human) motion's foot contact at the clip rate: the contact the retargeting
+    # intended, which validate's skating check judges; None in clip files written before it existed and
+    # in clips of simulated motion (clip_from_qpos)
+    source_contact: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -114,6 +123,15 @@ class RobotClip:
                 raise SchemaError(f"dataset '{name}' has shape {arr.shape}, expected {want} {pattern}", path)
             if arr.dtype != bool and not np.all(np.isfinite(arr)):
                 raise SchemaError(f"dataset '{name}' contains NaN or inf", path)
+        for name, (pattern, _) in OPTIONAL_DATASETS.items():
+            if getattr(self, name) is None:
+                continue
+            arr = np.asarray(getattr(self, name))
+            want = tuple(dims[p] for p in pattern)
+            if arr.shape != want:
+                raise SchemaError(f"dataset '{name}' has shape {arr.shape}, expected {want} {pattern}", path)
+            if arr.dtype != bool:
+                raise SchemaError(f"dataset '{name}' has dtype {arr.dtype}, expected bool", path)
         norms = np.linalg.norm(self.root_quat, axis=-1)
         if np.any(np.abs(norms - 1) > 1e-4):
             raise SchemaError("root_quat is not unit-norm (expected wxyz unit quaternions)", path)
@@ -148,6 +166,10 @@ def write_clip(clip: RobotClip, path: str | Path, force: bool = False) -> Path:
             ds = f.create_dataset(name, data=arr if arr.dtype == bool else arr.astype(np.float64),
                                   fletcher32=True)
             ds.attrs["unit"] = unit
+        for name, (_, unit) in OPTIONAL_DATASETS.items():
+            if getattr(clip, name) is not None:
+                ds = f.create_dataset(name, data=np.asarray(getattr(clip, name), dtype=bool), fletcher32=True)
+                ds.attrs["unit"] = unit
     return path
 
 
@@ -157,6 +179,7 @@ def read_clip(path: str | Path) -> RobotClip:
     with open_checked_h5(path, SCHEMA, SCHEMA_VERSION, ATTRS, DATASETS, "clip") as f, \
             corrupt_file_errors(path, "clip"):
         arrays = {name: f[name][()] for name in DATASETS}
+        arrays.update({name: f[name][()] for name in OPTIONAL_DATASETS if name in f})
         clip = RobotClip(
             robot=str(f.attrs["robot"]),
             clip=str(f.attrs["clip"]),

@@ -122,6 +122,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
         for reason in r.reasons:
             console.print(f"[red]FAIL[/red] {escape(f'{r.robot}/{r.clip}: {reason}')}", highlight=False,
                           soft_wrap=True)
+    for _, _, _, r in results:
+        for note in r.notes:
+            console.print(f"note {escape(f'{r.robot}/{r.clip}: {note}')}", highlight=False, soft_wrap=True)
 
     if args.plots is not None:
         for _, clip, spec, r in results:

@@ -158,6 +158,7 @@ class QualitySeries:
     # foot has no sole point within the contact height at both ends, and at the last frame)
     floor_speed: np.ndarray
     contact: np.ndarray  # (T, 2) bool, clip.foot_contact
+    intended: np.ndarray  # (T, 2) bool, the skating check's labels: clip.source_contact (foot_contact without it)
     penetration: np.ndarray  # (T,) m, deepest sole point or collision geom below the floor (>= 0)
     self_collision: np.ndarray  # (T,) m, deepest counted self-contact (>= 0)
     jerk_spikes: list[int]  # frames of jerk spike events
@@ -186,6 +187,9 @@ class QualityReport:
     skating_p95: dict[str, float]
     skating_max: dict[str, float]
     skating_samples: dict[str, int]
+    # which labels the skating check used: "source_contact" (the source motion's, the intended contact)
+    # or "foot_contact" (a clip file without source_contact; see notes)
+    skating_contact: str
     # ground penetration (m, >= 0)
     penetration_max: float
     penetration_sole_max: float
@@ -236,6 +240,8 @@ class QualityReport:
     flagged_frames: dict[str, list[list[int]]]
     # style fidelity against the scaled source motion (motionkit.style; {} without a source)
     style: dict[str, Any] = field(default_factory=dict)
+    # remarks that are not failures (e.g. which labels a check fell back to)
+    notes: list[str] = field(default_factory=list)
     series: QualitySeries | None = field(default=None, repr=False, compare=False)
 
     @property
@@ -580,6 +586,7 @@ def evaluate_clip(
 
     checks: dict[str, bool] = {}
     reasons: list[str] = []
+    notes: list[str] = []
     flagged: dict[str, list[list[int]]] = {}
 
     def fail(check: str, reason: str) -> None:
@@ -609,9 +616,18 @@ def evaluate_clip(
 
     # ---- foot skating
     # the speed of the sole points on the floor (a foot rolling over heel or toe reads ~0), over the
-    # intervals the foot is labelled in contact and has a sole point within [gait] contact_height at
-    # both ends
+    # intervals the source (human) has the foot in contact and the robot foot has a sole point within
+    # [gait] contact_height at both ends: the intended contact. Not the robot's physical foot_contact
+    # labels, which leave a sliding foot out by construction (a check that could never fail).
     contact = np.asarray(clip.foot_contact, dtype=bool)
+    if clip.source_contact is not None:
+        intended = np.asarray(clip.source_contact, dtype=bool)
+        skating_contact = "source_contact"
+    else:
+        intended = contact
+        skating_contact = "foot_contact"
+        notes.append("skating judged on foot_contact: the clip file has no source_contact (written before "
+                     "2026-12-18, or simulated motion); on physical labels a sliding foot is not counted")
     step = np.zeros((max(T - 1, 0), 2))
     floor = np.zeros((max(T - 1, 0), 2), dtype=bool)
     for i in range(2):
@@ -619,7 +635,7 @@ def evaluate_clip(
     sk_mean, sk_p95, sk_max, sk_n = {}, {}, {}, {}
     skate_flags = np.zeros(T, dtype=bool)
     for i, side in enumerate(SIDES):
-        both = contact[:-1, i] & contact[1:, i] & floor[:, i]
+        both = intended[:-1, i] & intended[1:, i] & floor[:, i]
         v = step[both, i]
         sk_n[side] = int(v.size)
         sk_mean[side] = float(v.mean()) if v.size else 0.0
@@ -774,12 +790,14 @@ def evaluate_clip(
     floor_speed[:-1] = np.where(floor, step, np.nan)
     series = QualitySeries(
         sole_z=sole_z, sole_centre=centre, foot_speed=speed_c, floor_speed=floor_speed, contact=contact,
+        intended=intended,
         penetration=pen, self_collision=self_depth, jerk_spikes=spikes,
     )
     return QualityReport(
         clip=clip.clip, robot=clip.robot, path=None if path is None else str(path),
         frames=T, fps=fps, duration=clip.duration, passed=not reasons, reasons=reasons, checks=checks,
         skating_mean=sk_mean, skating_p95=sk_p95, skating_max=sk_max, skating_samples=sk_n,
+        skating_contact=skating_contact,
         penetration_max=pen_max, penetration_sole_max=float(sole_pen.max()),
         penetration_geom_max=float(geom_pen.max()), penetration_frame_share=pen_share,
         penetration_worst_frame=worst_t if pen_max > 1e-9 else None, penetration_worst_body=worst_body,
@@ -799,7 +817,7 @@ def evaluate_clip(
         constraint_residual_max=cr_max,
         consistency_error=cons_err, consistency_worst=cons_worst,
         contact_intervals=intervals, duty_factor=duty, steps=steps, cadence=cadence, forward_speed=fwd,
-        root_travel=travel, style=style,
+        root_travel=travel, style=style, notes=notes,
         flagged_frames={k: v for k, v in flagged.items() if v and not checks.get(k, True)},
         series=series,
     )
@@ -939,9 +957,9 @@ def plot_report(
                      f"cadence {report.cadence or 0:.0f} steps/min)", fontsize=9)
     for i, side in enumerate(SIDES):
         axs[1].plot(t, s.sole_z[:, i] * 1e3, color=colors[side], label=side)
-        speed = np.where(s.contact[:, i], s.floor_speed[:, i], np.nan)
+        speed = np.where(s.intended[:, i], s.floor_speed[:, i], np.nan)
         axs[2].plot(t, s.foot_speed[:, i], color=colors[side], alpha=0.3, lw=0.8)
-        axs[2].plot(t, speed, color=colors[side], label=f"{side} floor points (in contact)")
+        axs[2].plot(t, speed, color=colors[side], label=f"{side} floor points (source contact)")
     axs[1].axhline(0, color="k", lw=0.8)
     axs[1].axhline(-thr.penetration_max_depth * 1e3, color="tab:red", ls="--", lw=0.8)
     axs[1].set_ylabel("lowest sole [mm]")

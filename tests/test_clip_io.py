@@ -35,6 +35,31 @@ def test_round_trip(tmp_path, g1_clip):
         assert np.array_equal(getattr(back, name), getattr(g1_clip, name)), name
     assert back.source_sha256 and len(back.source_sha256) == 64
     assert back.solver_settings["solver"] == "mink"
+    assert back.source_contact is not None and back.source_contact.dtype == bool
+    assert np.array_equal(back.source_contact, g1_clip.source_contact)
+    assert back.source_contact.shape == (g1_clip.num_frames, 2) and back.source_contact.any()
+
+
+def test_source_contact_optional_and_checked(tmp_path, g1_clip):
+    """A clip file written before source_contact existed reads (None); one with a bad one is refused."""
+    import dataclasses
+
+    old = write_clip(dataclasses.replace(g1_clip, source_contact=None), tmp_path / "old.h5")
+    with h5py.File(old, "r") as f:
+        assert "source_contact" not in f
+    assert read_clip(old).source_contact is None
+    bad = tmp_path / "bad.h5"
+    shutil.copy(write_clip(g1_clip, tmp_path / "good.h5"), bad)
+    with h5py.File(bad, "a") as f:
+        data = f["source_contact"][()]
+        del f["source_contact"]
+        f["source_contact"] = data[:-1]
+    reseal_h5(bad)  # a deliberate edit: record its checksum
+    with pytest.raises(SchemaError, match="source_contact"):
+        read_clip(bad)
+    with pytest.raises(SchemaError, match="source_contact"):
+        write_clip(dataclasses.replace(g1_clip, source_contact=g1_clip.source_contact.astype(float)),
+                   tmp_path / "float.h5")
 
 
 def test_refuses_to_overwrite(tmp_path, g1_clip):

@@ -575,3 +575,41 @@ def test_skating_lifted_foot_not_counted():
     qpos[:, root_addr(spec) + 2] -= 0.027
     rep = evaluate_clip(make_clip(spec, qpos, both_contact()), spec)
     assert rep.skating_p95["left"] == pytest.approx(0.3, rel=1e-6) and not rep.checks["skating"]
+
+
+@needs_robot
+def test_skating_fails_on_source_contact_when_robot_slides():
+    """The gate can fail: a robot foot that slides (0.3 m/s for a second) while the human's is planted
+    fails skating, although the clip's physical foot_contact leaves the slide out. Without
+    source_contact (an old clip file) the check falls back to foot_contact, passes, and says so."""
+    spec = spec_of(PREFERRED)
+    m = spec.ik_model
+    d = mujoco.MjData(m)
+    qpos = clean_qpos(spec)
+    ra = root_addr(spec)
+    x = np.zeros(T)
+    x[30:60] = 0.3 * np.arange(1, 31) / FPS
+    x[60:] = x[59]
+    qpos[:, ra] += x  # the whole robot slides forward between frames 30 and 60, both soles on the floor
+    soles = [np.empty((T, len(spec.feet[s].points), 3)) for s in ("left", "right")]
+    from motionkit.retarget.pipeline import sole_points
+
+    for t in range(T):
+        d.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(m, d)
+        for i, p in enumerate(sole_points(spec, m, d)):
+            soles[i][t] = p
+    human = both_contact()
+    physical = post.physical_contact(soles, FPS, spec.contact_height, Thresholds.default().skating_max_p95, human)
+    assert not physical[30:60].any() and physical[:29].all() and physical[61:].all()
+    clip = dataclasses.replace(make_clip(spec, qpos, physical), source_contact=human)
+    rep = evaluate_clip(clip, spec)
+    assert rep.skating_contact == "source_contact" and not rep.notes
+    assert not rep.checks["skating"] and not rep.passed
+    assert rep.skating_p95["left"] == pytest.approx(0.3, rel=1e-6)
+    assert any("skating" in r for r in rep.reasons)
+    assert rep.flagged_frames["skating"] == [[29, 59]]
+    # an old clip file (no source_contact): judged on the physical labels, which cannot see the slide
+    old = evaluate_clip(dataclasses.replace(clip, source_contact=None), spec)
+    assert old.skating_contact == "foot_contact" and old.checks["skating"]
+    assert len(old.notes) == 1 and "source_contact" in old.notes[0]

@@ -183,6 +183,7 @@ def finish_clip(
         hands_pos_world=hands,
         hands_pos_local=post.to_local(hands, root_pos, heading),
         foot_contact=contact.copy(),
+        source_contact=np.asarray(targets.contact, dtype=bool).copy(),
         foot_height=foot_z,
         ik_residual=resid,
         ik_residual_rot=resid_rot,
