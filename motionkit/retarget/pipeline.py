@@ -270,6 +270,84 @@ def _swing_height_correction(spec: RobotSpec, targets: Targets, qpos: np.ndarray
     return dataclasses.replace(targets, pos=pos)
 
 
+def _stance_weight(contact: np.ndarray, blend: int) -> np.ndarray:
+    """(T,) 1 on the frames of ``contact``, falling to 0 over ``blend`` frames before and after each
+    contact (smoothstep, like the foot lock's blend)."""
+    T = len(contact)
+    idx = np.flatnonzero(contact)
+    if idx.size == 0:
+        return np.zeros(T)
+    dist = np.abs(np.arange(T)[:, None] - idx[None, :]).min(axis=1).astype(float)
+    u = np.clip(1.0 - dist / (blend + 1), 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def _pivot_correction(spec: RobotSpec, targets: Targets, qpos: np.ndarray) -> Targets:
+    """Planted-foot targets moved so that the foot pivots about the sole edge on the floor.
+
+    The foot target is the sole centre, held still (the foot lock) while the human has the foot in
+    contact; the foot pitches with the human's, so at heel-off it turned about its centre and the toe
+    edge on the floor slid back (0.1-0.2 m/s), at touchdown the heel edge forward. Here, for each
+    frame in (or blending into) the source contact, the first pass's foot orientation gives each sole
+    point's offset from the centre; the centre target moves by how far the points that are lowest
+    (softmin over their heights, a few mm wide) moved relative to the same foot flat at the same
+    heading, and is raised by how far below the centre they are: the edge on the floor stays where the
+    flat foot's would be, at the human's sole height. Flat, the correction is zero. Horizontal
+    corrections are blended out over the foot lock's blend after lift-off (the free human centre
+    already includes the pitch there)."""
+    from motionkit.retarget.targets import ContactParams
+
+    m = spec.ik_model
+    d = mujoco.MjData(m)
+    T = qpos.shape[0]
+    feet = [(tg, 0 if tg.keypoint.startswith("left") else 1) for tg in spec.ik.targets
+            if tg.name in targets.sole_height]
+    if not feet:
+        return targets
+    # sole points in each foot target's site frame (sites are world-aligned at the nominal pose)
+    dn = mujoco.MjData(m)
+    dn.qpos[:] = spec.nominal_qpos(m)
+    mujoco.mj_kinematics(m, dn)
+    local = {}
+    for tg, i in feet:
+        f = spec.feet["left" if i == 0 else "right"]
+        b, st = m.body(f.body).id, m.site(tg.site).id
+        world = dn.xpos[b] + f.points @ dn.xmat[b].reshape(3, 3).T
+        local[tg.name] = (world - dn.site_xpos[st]) @ dn.site_xmat[st].reshape(3, 3)
+    mats = {tg.name: np.empty((T, 3, 3)) for tg, _ in feet}
+    for t in range(T):
+        d.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(m, d)
+        for tg, _ in feet:
+            mats[tg.name][t] = d.site_xmat[m.site(tg.site).id].reshape(3, 3)
+    blend = int(round(ContactParams().blend_time * targets.fps))
+    tau = 0.5 * spec.contact_height
+    pos = dict(targets.pos)
+    for tg, i in feet:
+        Rt = mats[tg.name]
+        off = np.einsum("tij,pj->tpi", Rt, local[tg.name])  # (T, P, 3) achieved
+        yaw = np.arctan2(Rt[:, 1, 0], Rt[:, 0, 0])
+        c, s_ = np.cos(yaw), np.sin(yaw)
+        Rz = np.zeros((T, 3, 3))
+        Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s_, s_, c, 1.0
+        flat = np.einsum("tij,pj->tpi", Rz, local[tg.name])
+        z = off[..., 2]
+        w = np.exp(-(z - z.min(axis=1, keepdims=True)) / tau)
+        w /= w.sum(axis=1, keepdims=True)
+        shift = np.einsum("tp,tpk->tk", w, flat[..., :2] - off[..., :2])
+        lift = -np.einsum("tp,tp->t", w, z)
+        k = _stance_weight(targets.contact[:, i], blend)
+        p = pos[tg.name].copy()
+        p[:, :2] += k[:, None] * shift
+        # the height: in contact, the lowest points at the human's sole height under the achieved
+        # orientation (instead of the target pitch's lift), blended with the first pass's target
+        p[:, 2] = (1 - k) * p[:, 2] + k * (targets.sole_height[tg.name] + lift)
+        sw = ~targets.contact[:, i]
+        p[sw, 2] = np.maximum(p[sw, 2], spec.ik.swing_clearance)
+        pos[tg.name] = p
+    return dataclasses.replace(targets, pos=pos)
+
+
 def refine(spec: RobotSpec, backend, targets: Targets, first: SolveResult) -> SolveResult:
     """Second pass of the two-pass smoothing ([ik] smooth_hz, refine_weight): low-pass the
     first pass's joints and re-solve from them. Backends without a ``reference`` solve
@@ -296,6 +374,7 @@ def refine(spec: RobotSpec, backend, targets: Targets, first: SolveResult) -> So
             for n, v in targets.orientation_scale.items()})
     if targets.sole_height:
         targets = _swing_height_correction(spec, targets, first.qpos)
+        targets = _pivot_correction(spec, targets, first.qpos)
     second = backend.solve(targets, reference=ref)
     second.settings = {**first.settings, **second.settings, "passes": 2}
     return second
