@@ -60,8 +60,9 @@ def main() -> None:
            ["view", *clips, *sum((["--bvh", "auto"] for _ in clips), []), "--save", str(reports / "demo.rrd")])
 
     specs = sorted(str(p) for p in (PROJECT_ROOT / "datasets").glob("*.toml"))
-    # Every shipped clip passes the default quality gate (issue 13); a clip that failed would be
-    # left out of its dataset (and a skill left with no clip stops the demo here).
+    # 57 of the 60 shipped clips pass the default quality gate (README: three runs fail skating at
+    # touchdown); a clip that fails is left out of its dataset (and a skill left with no clip stops
+    # the demo here).
     _stage("4. pack the shipped dataset specs (clips that fail validation are excluded)",
            ["pack", *specs, "--force"])
     from motionkit.pack import DatasetSpec
