@@ -109,3 +109,24 @@ def test_walk_planted_frames_are_labelled(sfu_short_clips, robot):
     assert planted.any(axis=1).sum() > T // 2
     assert clip.foot_contact[planted.any(axis=1)].any(axis=1).all()
     assert (clip.foot_height[clip.foot_contact] <= spec.contact_height).all()
+
+
+def test_pivot_correction_stops_the_heel_off_slide(monkeypatch):
+    """BHL on the SFU walk: without the second pass's pivot correction the planted foot turns about its
+    locked sole centre at heel-off and its toe edge slides (skating p95 on the human's contact 0.143 m/s,
+    failing); with it the foot rolls over the toe edge and the clip passes."""
+    from motionkit.paths import raw_mocap_dir
+    from motionkit.quality import evaluate_clip
+    from motionkit.retarget import pipeline
+    from motionkit.robot import RobotSpec
+
+    sfu = raw_mocap_dir() / "sfu" / "0005_Walking001.bvh"
+    spec = RobotSpec.load("bhl")
+    clip, _ = pipeline.retarget_clip(sfu, spec, skill="walk")
+    rep = evaluate_clip(clip, spec)
+    assert rep.skating_contact == "source_contact" and rep.checks["skating"], rep.reasons
+    assert max(rep.skating_p95.values()) < 0.09
+    monkeypatch.setattr(pipeline, "_pivot_correction", lambda spec, targets, qpos: targets)
+    before, _ = pipeline.retarget_clip(sfu, spec, skill="walk")
+    rep0 = evaluate_clip(before, spec)
+    assert not rep0.checks["skating"] and max(rep0.skating_p95.values()) > 0.12
