@@ -10,7 +10,7 @@ import torch
 
 from trainer.amp import AMPConfig, AMPTrainer, Discriminator, ReplayBuffer, mismatched_conditions
 from trainer.normalizer import RunningMeanStd
-from trainer.rewards import contact_gated_task_reward, style_reward, task_reward, total_reward
+from trainer.rewards import RewardConfig, RewardTable, style_reward, task_reward
 
 torch.set_num_threads(1)
 
@@ -32,12 +32,25 @@ def test_task_and_total_reward_exact_values() -> None:
     v = torch.tensor([[1.0, 0.0], [0.7, 0.4], [0.4, 0.8], [-1.0, 0.0], [1.0, 0.6]])
     # ||v* - v||: 0, 0.5 (3-4-5), 1.0, 2.0, 0.6
     expected = torch.tensor([1.0, 0.5, 0.0, 0.0, 0.4])
-    torch.testing.assert_close(task_reward(target, v), expected)
+    err = torch.linalg.vector_norm(target - v, dim=-1)
+    torch.testing.assert_close(task_reward(err), expected)
     style = torch.tensor([1.0, 0.75, 0.0, 0.5, 0.25])
-    torch.testing.assert_close(total_reward(style, expected), torch.tensor([3.0, 2.0, 0.0, 1.0, 0.9]))
-    torch.testing.assert_close(total_reward(style, expected, w_style=1.0, w_task=0.0), style)
-    contact = torch.tensor([True, False, True, False, True])
-    torch.testing.assert_close(contact_gated_task_reward(expected, contact), torch.tensor([1.0, 0.0, 0.0, 0.0, 0.4]))
+    # the paper's table (Eq. 8): 2 r_style + r_task
+    info = {"velocity_error": err, "feet_contact": torch.tensor([True, False, True, False, True]),
+            "power": torch.zeros(5), "regularization": {}, "skill": torch.zeros(5, dtype=torch.long)}
+    table = RewardTable(RewardConfig(), robot_weight=1.0)
+    r, parts = table.step(info)
+    table.add_style(r, style)
+    torch.testing.assert_close(r, torch.tensor([3.0, 2.0, 0.0, 1.0, 0.9]))
+    torch.testing.assert_close(parts["task"], expected)
+    cfg = RewardConfig()
+    cfg.style.weight, cfg.task.weight = 1.0, 0.0
+    r, _ = RewardTable(cfg, 1.0).step(info)
+    RewardTable(cfg, 1.0).add_style(r, style)
+    torch.testing.assert_close(r, style)
+    cfg = RewardConfig()
+    cfg.task.requires_contact = True  # Cassie, Eq. 7
+    torch.testing.assert_close(RewardTable(cfg, 1.0).step(info)[1]["task"], torch.tensor([1.0, 0.0, 0.0, 0.0, 0.4]))
 
 
 # --------------------------------------------------------------------------- gradient penalty and regularisers

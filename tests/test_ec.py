@@ -12,7 +12,7 @@ from motionkit.errors import ConfigError
 from trainer.cli import main
 from trainer.config import resolve
 from trainer.env import LocomotionEnv
-from trainer.rewards import energy_reward, mechanical_power
+from trainer.rewards import RewardConfig, RewardTable, mechanical_power
 from trainer.synthetic import synthetic_dataset
 
 torch.set_num_threads(1)
@@ -29,7 +29,11 @@ def test_energy_term_formula():
     assert np.allclose(mechanical_power(tau, qd), want_p)
     assert torch.allclose(mechanical_power(torch.tensor(tau), torch.tensor(qd)), torch.tensor(want_p))
     # r_energy = -w_energy sum|tau qdot| / (m g)
-    assert np.allclose(energy_reward(tau, qd, weight_n=50.0, w_energy=0.2), -0.2 * want_p / 50.0)
+    cfg = RewardConfig()
+    cfg.energy.weight = 0.2
+    info = {"velocity_error": torch.zeros(2, dtype=torch.float64), "feet_contact": torch.ones(2, dtype=torch.bool),
+            "power": mechanical_power(torch.tensor(tau), torch.tensor(qd)).float(), "regularization": {}}
+    assert np.allclose(RewardTable(cfg, robot_weight=50.0).step(info)[1]["energy"].numpy(), -0.2 * want_p / 50.0)
 
 
 def test_env_power_is_actuator_force_times_joint_velocity():
@@ -49,8 +53,9 @@ def test_env_power_is_actuator_force_times_joint_velocity():
 
 def test_ec_config_and_fit(tmp_path, capsys):
     cfg = resolve("ec", "bhl")
-    assert (cfg.train.reward, cfg.train.w_style, cfg.env.rsi_prob) == ("ec", 0.0, 0.0) and cfg.train.w_energy > 0
-    with pytest.raises(ConfigError, match="train.reward"):
+    assert (cfg.reward.method, cfg.reward.style.weight, cfg.env.rsi_prob) == ("ec", 0.0, 0.0)
+    assert cfg.reward.energy.weight > 0
+    with pytest.raises(ConfigError, match="train.reward"):  # the key of configurations before [reward]
         resolve("ec", "bhl", ["train.reward=\"xyz\""])
     ds = tmp_path / "bhl.h5"
     synthetic_dataset("bhl", ds, features=("joint_pos", "joint_vel", "feet_pos_local", "feet_vel_local"))
@@ -63,7 +68,7 @@ def test_ec_config_and_fit(tmp_path, capsys):
     c = resolve("ec", "bhl")
     for r in log:
         assert r["power"] > 0 and r["energy_reward"] < 0
-        assert r["energy_reward"] == pytest.approx(-c.train.w_energy * r["power"] / 157.516865631, rel=1e-4)
-        assert r["reward"] == pytest.approx(r["task_reward"] + c.train.alive_bonus + r["energy_reward"], rel=1e-5)
+        assert r["energy_reward"] == pytest.approx(-c.reward.energy.weight * r["power"] / 157.516865631, rel=1e-4)
+        assert r["reward"] == pytest.approx(r["task_reward"] + c.reward.alive.weight + r["energy_reward"], rel=1e-5)
         assert r["style_reward"] is None and r["disc_loss"] is None  # no style, no discriminator updates
     assert main(["rollout", str(run), str(ds), "--envs", "2", "--steps", "5"]) == 0

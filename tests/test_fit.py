@@ -166,10 +166,11 @@ def test_config_resolution():
                                           "train.mode=nscd"])
     assert cfg.env.num_envs == 64 and cfg.policy.actor_hidden == (64, 64)  # small_cpu, then --set
     assert cfg.ppo.learning_rate == 1e-3 and cfg.train.mode == "nscd"
-    assert cfg.env.task_reward_requires_contact  # trainer/configs/cassie.toml
+    assert cfg.reward.task.requires_contact  # trainer/configs/cassie.toml
     assert cfg.amp.logit_reg_weight == 0.01 and cfg.env.rsi_prob == 0.1  # paper.toml through `extends`
     assert cfg.amp.learning_rate == 1e-4 and resolve("paper", "bhl").amp.learning_rate == 1e-3  # small_cpu's weaker D
-    assert not resolve("paper", "bhl").env.task_reward_requires_contact
+    assert not resolve("paper", "bhl").reward.task.requires_contact
+    assert resolve("paper", None, ["reward.task.weight=0.5"]).reward.task.weight == 0.5
     with pytest.raises(ConfigError, match="unknown key ppo.learning_rat"):
         resolve("paper", None, ["ppo.learning_rat=1"])
     with pytest.raises(ConfigError, match="expected an integer"):
@@ -195,26 +196,69 @@ def test_every_shipped_config_resolves(robot):
     modes = {}
     for name in names:
         cfg = resolve(name, robot, [])
-        modes[name] = (cfg.train.mode, cfg.train.reward)
+        modes[name] = (cfg.train.mode, cfg.reward.method)
     assert modes["nscd"] == ("nscd", "amp") and modes["ss_walk"] == ("ss", "amp")
     assert modes["ec"][1] == "ec" and modes["mt"][1] == "mt" and modes["paper"] == ("multi", "amp")
 
 
-def test_configs_of_earlier_versions_still_load():
-    # checkpoints written before the MT position/contact-force terms stored 7 MT weights and scales
+def _legacy_config(**train):
+    """A configuration as stored before the [reward] section (issue 14): reward keys in [train]."""
     import tomllib
 
     raw = tomllib.loads(TrainConfig().to_toml())
-    raw["train"]["mt_weights"] = [0.3, 0.1, 0.1, 0.2, 0.15, 0.1, 0.05]
-    raw["train"]["mt_scales"] = [5.0, 5.0, 0.01, 4.0, 5.0, 0.1, 1e-4]
-    cfg = TrainConfig.from_dict(raw, "checkpoint")
-    assert cfg.train.mt_weights == (0.3, 0.1, 0.1, 0.0, 0.2, 0.15, 0.1, 0.05, 0.0)  # new terms off: same reward
-    assert cfg.train.mt_scales[:3] == (5.0, 5.0, 0.01) and cfg.train.mt_scales[4:8] == (4.0, 5.0, 0.1, 1e-4)
-    raw["train"]["mt_scales"] = [1.0, 2.0]  # inconsistent lengths are still refused
-    from trainer.config import validate
+    del raw["reward"]
+    raw["env"]["task_reward_requires_contact"] = False
+    raw["train"].update(reward="amp", w_style=2.0, w_task=1.0, w_energy=0.0, alive_bonus=0.0,
+                        reg_weights=[0.0] * 4, reg_scales=[0.05, 0.1, 1e-4, 1.0], w_air_time=0.0,
+                        air_time_target=0.0, mt_weights=[0.25, 0.1, 0.1, 0.1, 0.15, 0.1, 0.05, 0.05, 0.1],
+                        mt_scales=[5.0, 5.0, 0.01, 2.0, 4.0, 5.0, 0.1, 1e-4, 2.0])
+    raw["train"].update(train)
+    return raw
 
+
+def test_configs_of_earlier_versions_still_load():
+    from trainer.config import validate
+    from trainer.rewards.terms import exp_terms
+
+    # AMP: the tracking weights an AMP run stored are not terms of its reward
+    cfg = TrainConfig.from_dict(_legacy_config(w_style=1.5, reg_weights=[0.1, 0.0, 0.2, 0.0]), "checkpoint")
+    assert cfg.reward.method == "amp" and cfg.reward.style.weight == 1.5 and not cfg.reward.uses_tracking
+    assert [t.weight for _, t in exp_terms(cfg.reward.regularization)] == [0.1, 0.0, 0.2, 0.0]
+    # EC: no style term
+    cfg = TrainConfig.from_dict(_legacy_config(reward="ec", w_style=2.0, w_energy=0.2, alive_bonus=0.5), "checkpoint")
+    assert (cfg.reward.method, cfg.reward.style.weight, cfg.reward.energy.weight, cfg.reward.alive.weight) == \
+        ("ec", 0.0, 0.2, 0.5)
+    # MT, checkpoints before the position/contact-force terms: 7 weights and scales; the new terms off
+    raw = _legacy_config(reward="mt", mt_weights=[0.3, 0.1, 0.1, 0.2, 0.15, 0.1, 0.05],
+                         mt_scales=[5.0, 5.0, 0.01, 4.0, 5.0, 0.1, 1e-4])
+    raw["env"]["reference_tracking"] = True
+    cfg = TrainConfig.from_dict(raw, "checkpoint")
+    validate(cfg)
+    terms = exp_terms(cfg.reward.tracking)
+    assert [t.weight for _, t in terms] == [0.3, 0.1, 0.1, 0.0, 0.2, 0.15, 0.1, 0.05, 0.0]  # same reward
+    assert [t.scale for _, t in terms][:3] == [5.0, 5.0, 0.01] and [t.scale for _, t in terms][4:8] == [4.0, 5.0, 0.1, 1e-4]
+    assert cfg.reward.task.weight == 0.0 and cfg.reward.style.weight == 0.0 and cfg.reward.method == "mt"
+    raw["train"]["mt_scales"] = [1.0, 2.0]  # inconsistent lengths are still refused
     with pytest.raises(ConfigError, match="9 values"):
-        validate(TrainConfig.from_dict(raw, "checkpoint"))
+        TrainConfig.from_dict(raw, "checkpoint")
+    # Cassie's contact gate moved from [env] to [reward.task]
+    assert TrainConfig.from_dict({"env": {"task_reward_requires_contact": True}}).reward.task.requires_contact
+
+
+def test_shipped_checkpoint_config_loads_as_its_reward_table():
+    """models/bhl (written before [reward]) stores the old keys in latest.pt and config.toml; both read as the
+    same table, and a config written today reads back unchanged."""
+    import tomllib
+
+    from motionkit.paths import PROJECT_ROOT
+
+    ck = checkpoint.load(PROJECT_ROOT / "models" / "bhl" / "latest.pt")
+    assert "w_style" in ck["config"]["train"] and "reward" not in ck["config"]  # really the old format
+    a = TrainConfig.from_dict(ck["config"], "checkpoint")
+    b = TrainConfig.from_dict(tomllib.loads((PROJECT_ROOT / "models" / "bhl" / "config.toml").read_text()))
+    assert a.to_dict() == b.to_dict()
+    assert a.reward.method == "amp" and a.reward.style.weight == 1.0 and a.reward.task.weight == 1.0
+    assert TrainConfig.from_dict(tomllib.loads(a.to_toml())).to_dict() == a.to_dict()
 
 
 def test_bf16_rollout_stores_float32_log_probs(data):
@@ -247,9 +291,9 @@ def test_paper_sample_budget_per_robot():
         per_iteration = cfg.env.num_envs * cfg.ppo.num_steps_per_env
         assert per_iteration == (131072 if robot == "g1" else 4096)
         assert 118e6 < per_iteration * cfg.train.iterations < 124e6
-        assert not any(cfg.train.reg_weights) and not cfg.domain_rand.enabled
+        assert not cfg.reward.uses_regularization and not cfg.domain_rand.enabled
         assert resolve("ec", robot).env.num_envs == cfg.env.num_envs  # baselines share the layout
     s2r = resolve("sim2real", "g1")
-    assert all(w > 0 for w in s2r.train.reg_weights) and s2r.domain_rand.enabled
+    assert s2r.reward.uses_regularization and s2r.domain_rand.enabled
     # a config extending paper keeps its own layout, [robots.g1] applies to paper.toml's own settings only
     assert resolve("small_cpu", "g1").env.num_envs == resolve("small_cpu", "bhl").env.num_envs

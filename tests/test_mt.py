@@ -11,7 +11,8 @@ from motionkit.dataset import AmpLoader, read_dataset
 from trainer.cli import main
 from trainer.config import resolve
 from trainer.env import TRACKING_TERMS, LocomotionEnv
-from trainer.rewards import tracking_reward
+from trainer.rewards import RewardTable
+from trainer.rewards.terms import exp_terms
 from trainer.synthetic import synthetic_dataset
 
 torch.set_num_threads(1)
@@ -55,8 +56,10 @@ def test_reference_phase_obs_and_errors(tmp_path):
     assert set(info["tracking"]) == set(TRACKING_TERMS)
     # the reward: sum_k w_k exp(-rho_k e_k)
     e = {k: torch.full((2,), 0.5) for k in TRACKING_TERMS}
-    r = tracking_reward(e, cfg.train.mt_weights, cfg.train.mt_scales, TRACKING_TERMS)
-    want = sum(w * np.exp(-rho * 0.5) for w, rho in zip(cfg.train.mt_weights, cfg.train.mt_scales))
+    info = {"velocity_error": torch.zeros(2, dtype=torch.float64), "feet_contact": torch.ones(2, dtype=torch.bool),
+            "power": torch.zeros(2), "regularization": {}, "tracking": e}
+    r = RewardTable(cfg.reward, 1.0).step(info)[0]
+    want = sum(t.weight * np.exp(-t.scale * 0.5) for _, t in exp_terms(cfg.reward.tracking))
     assert np.allclose(r.numpy(), want)
 
 
@@ -69,7 +72,7 @@ def test_mt_fit_two_iterations(tmp_path, capsys):
     log = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
     assert len(log) == 2
     for r in log:
-        assert 0 < r["tracking_reward"] <= sum(resolve("mt", "bhl").train.mt_weights) + 1e-6
+        assert 0 < r["tracking_reward"] <= sum(t.weight for _, t in exp_terms(resolve("mt", "bhl").reward.tracking)) + 1e-6
         assert r["style_reward"] is None and r["disc_loss"] is None
         assert abs(r["reward"] - r["tracking_reward"]) < 1e-5
     # the trained policy runs in rollout and eval (the env gets the reference clips from the dataset)

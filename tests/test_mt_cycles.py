@@ -22,6 +22,7 @@ from trainer.cli import main
 from trainer.config import resolve
 from trainer.env import TRACKING_TERMS, LocomotionEnv
 from trainer.rewards import contact_force_error, support_share
+from trainer.rewards.terms import exp_terms
 from trainer.synthetic import synthetic_dataset
 
 torch.set_num_threads(1)
@@ -53,9 +54,12 @@ def test_terms_order_and_config_lengths():
     assert TRACKING_TERMS == ("q_lower", "q_upper", "qdot", "position", "velocity", "orientation",
                               "angular_velocity", "torque", "contact_force")
     cfg = resolve("mt", "bhl")
-    assert len(cfg.train.mt_weights) == len(cfg.train.mt_scales) == len(TRACKING_TERMS)
-    with pytest.raises(ConfigError, match="9 values"):
+    assert tuple(k for k, _ in exp_terms(cfg.reward.tracking)) == TRACKING_TERMS
+    assert all(t.weight > 0 for _, t in exp_terms(cfg.reward.tracking))
+    with pytest.raises(ConfigError, match="9 values"):  # the positional key of configurations before [reward]
         resolve("mt", "bhl", ["train.mt_weights=[1.0, 1.0]"])
+    with pytest.raises(ConfigError, match="unknown key reward.tracking.q_middle"):
+        resolve("mt", "bhl", ["reward.tracking.q_middle.weight=1.0"])
 
 
 def test_contact_force_error_constructed():

@@ -1,4 +1,4 @@
-"""The regularisation extras (train.reg_weights, the paper's G1 sim-to-real terms): errors and reward."""
+"""The regularisation extras ([reward.regularization], the paper's G1 sim-to-real terms): errors and reward."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ from motionkit.errors import ConfigError
 from trainer.config import resolve
 from trainer.env import REGULARIZATION_TERMS, LocomotionEnv
 from trainer.fit import Trainer
-from trainer.rewards import exp_terms_reward
+from trainer.rewards import RewardConfig, RewardTable
+from trainer.rewards.terms import exp_terms
 from trainer.synthetic import synthetic_dataset
 
 torch.set_num_threads(1)
@@ -23,8 +24,6 @@ def test_errors_at_known_states():
 
     env = LocomotionEnv("bhl", EnvConfig(rsi_prob=0.0, threads=1), num_envs=3, seed=0)
     env.reset()
-    assert "regularization" not in env.step(torch.zeros(3, env.num_actions))[5]  # off unless asked for
-    env.reward_extras = True
     env.reset()
     A = env.num_actions
     a = np.zeros((3, A))
@@ -50,7 +49,12 @@ def test_errors_at_known_states():
 def test_exp_terms_reward_formula():
     errors = {"action_rate": torch.tensor([0.0, 2.0]), "angular_velocity": torch.tensor([1.0, 0.0]),
               "torque": torch.tensor([5.0, 5.0]), "nominal_pose": torch.tensor([0.0, 0.0])}
-    r = exp_terms_reward(errors, (0.5, 0.25, 0.0, 1.0), (0.1, 2.0, 1.0, 3.0), REGULARIZATION_TERMS)
+    cfg = RewardConfig()
+    for k, w, rho in zip(REGULARIZATION_TERMS, (0.5, 0.25, 0.0, 1.0), (0.1, 2.0, 1.0, 3.0)):
+        getattr(cfg.regularization, k).weight, getattr(cfg.regularization, k).scale = w, rho
+    info = {"velocity_error": torch.zeros(2, dtype=torch.float64), "feet_contact": torch.ones(2, dtype=torch.bool),
+            "power": torch.zeros(2), "regularization": errors}
+    r = RewardTable(cfg, 1.0).step(info)[1]["regularization"]
     expected = [0.5 + 0.25 * math.exp(-2.0) + 1.0, 0.5 * math.exp(-0.2) + 0.25 + 1.0]
     np.testing.assert_allclose(r.numpy(), expected, rtol=1e-6)
 
@@ -62,28 +66,30 @@ def test_training_adds_the_terms_and_logs_them(tmp_path):
             "amp.replay_capacity=200", "train.iterations=2"]
     off = Trainer(resolve("small_cpu", "bhl", tiny), tmp_path / "bhl.h5", "bhl", None).run()
     assert all(s.values["regularization_reward"] == 0.0 for s in off)
-    on = Trainer(resolve("small_cpu", "bhl", tiny + ["train.reg_weights=[0.5, 0.0, 0.0, 0.25]"]),
+    on = Trainer(resolve("small_cpu", "bhl", tiny + ["reward.regularization.action_rate.weight=0.5",
+                                                       "reward.regularization.nominal_pose.weight=0.25"]),
                  tmp_path / "bhl.h5", "bhl", None).run()
     for s in on:  # each term is in (0, w]: the sum is in (0, 0.75]
         assert 0.0 < s.values["regularization_reward"] <= 0.75
 
 
 def test_bad_regularization_config():
-    with pytest.raises(ConfigError, match="4 values"):
+    with pytest.raises(ConfigError, match="4 values"):  # the positional key of configurations before [reward]
         resolve("small_cpu", "bhl", ["train.reg_weights=[0.1, 0.1]"])
     with pytest.raises(ConfigError, match=">= 0"):
         resolve("small_cpu", "bhl", ["train.reg_weights=[-0.1, 0, 0, 0]"])
+    with pytest.raises(ConfigError, match="reward.regularization.torque.weight must be"):
+        resolve("small_cpu", "bhl", ["reward.regularization.torque.weight=-1"])
     cfg = resolve("sim2real", "g1", [])
-    assert cfg.train.reg_weights == (0.2, 0.1, 0.1, 0.1)  # the sim-to-real config turns the paper's extras on
-    assert not any(resolve("paper", "g1", []).train.reg_weights)  # ... no other G1 run has them
-    assert not any(resolve("paper", "bhl", []).train.reg_weights)
+    assert [t.weight for _, t in exp_terms(cfg.reward.regularization)] == [0.2, 0.1, 0.1, 0.1]  # sim-to-real extras on
+    assert not resolve("paper", "g1", []).reward.uses_regularization  # ... no other G1 run has them
+    assert not resolve("paper", "bhl", []).reward.uses_regularization
 
 
 def test_feet_air_time_counts_swing_and_reports_touchdowns():
     from trainer.config import EnvConfig
 
     env = LocomotionEnv("bhl", EnvConfig(rsi_prob=0.0, threads=1, random_heading=False), num_envs=2, seed=0)
-    env.reward_extras = True
     env.reset()
     dt = env.control_dt
     rng = np.random.default_rng(0)
@@ -115,15 +121,16 @@ def test_air_time_reward_uses_each_skills_reference_swing(tmp_path):
     tiny = ["env.num_envs=4", "ppo.num_steps_per_env=4", "policy.actor_hidden=[16]", "policy.critic_hidden=[16]",
             "amp.hidden=[16]", "train.disc_batch_size=32", "train.disc_updates=1", "env.threads=1",
             "amp.replay_capacity=200", "train.iterations=1"]
-    tr = Trainer(resolve("small_cpu", "bhl", tiny + ["train.w_air_time=1.0"]), tmp_path / "bhl.h5", "bhl", None)
+    tr = Trainer(resolve("small_cpu", "bhl", tiny + ["reward.air_time.weight=1.0"]), tmp_path / "bhl.h5", "bhl", None)
     gait = reference_gait(ds)
-    np.testing.assert_allclose(tr.air_target.numpy(), [gait[n]["swing_s"] for n in ds.skill_names], rtol=1e-6)
-    fixed = Trainer(resolve("small_cpu", "bhl", tiny + ["train.w_air_time=1.0", "train.air_time_target=0.4"]),
+    np.testing.assert_allclose(tr.reward.air_time_target.numpy(), [gait[n]["swing_s"] for n in ds.skill_names], rtol=1e-6)
+    fixed = Trainer(resolve("small_cpu", "bhl", tiny + ["reward.air_time.weight=1.0", "reward.air_time.target=0.4"]),
                     tmp_path / "bhl.h5", "bhl", None)
-    assert fixed.air_target.tolist() == pytest.approx([0.4] * len(ds.skill_names))
+    assert fixed.reward.air_time_target.tolist() == pytest.approx([0.4] * len(ds.skill_names))
     stats = fixed.run()  # 4 steps from standing: any swing is shorter than 0.4 s, so every touchdown costs
     assert stats[0].values["air_time_reward"] <= 0.0
     off = Trainer(resolve("small_cpu", "bhl", tiny), tmp_path / "bhl.h5", "bhl", None)
-    assert off.air_target is None and off.run()[0].values["air_time_reward"] == 0.0
+    assert off.reward.air_time_target is None and off.run()[0].values["air_time_reward"] == 0.0
     with pytest.raises(ConfigError, match=">= 0"):
-        resolve("small_cpu", "bhl", ["train.w_air_time=-1"])
+        resolve("small_cpu", "bhl", ["reward.air_time.weight=-1"])
+    assert resolve("small_cpu", "bhl", ["train.w_air_time=0.5"]).reward.air_time.weight == 0.5  # the old key

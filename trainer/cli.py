@@ -173,7 +173,7 @@ def _fit(args: argparse.Namespace, cfg: TrainConfig, ck: dict | None, dataset: P
         console.print(
             f"it {st.iteration:5d} {_si(st.samples_per_s):>6}/s | ep len {_fmt(v['episode_length'], '6.1f')} | "
             f"task {_fmt(v['task_reward'])} style {_fmt(v['style_reward'])}"
-            + (f" energy {_fmt(v['energy_reward'])}" if cfg.train.w_energy > 0 else "") + " | D acc ref "
+            + (f" energy {_fmt(v['energy_reward'])}" if cfg.reward.energy.weight > 0 else "") + " | D acc ref "
             f"{_fmt(v['disc_acc_reference'], '.2f')} pol {_fmt(v['disc_acc_policy'], '.2f')} | "
             f"kl {_fmt(v['kl'], '.4f')} lr {v['lr']:.1e} std {_fmt(v['action_std'], '.2f')} | "
             f"{st.wall_s:7.1f} s")

@@ -7,14 +7,15 @@ A configuration is one :class:`TrainConfig` made of sections::
     [policy]        ActorCriticConfig trainer.networks (actor/critic sizes, init std)
     [ppo]           PPOConfig         trainer.ppo
     [amp]           AMPConfig         trainer.amp (discriminator)
-    [train]         RunConfig         the loop: iterations, reward weights, modes, logging, checkpoints
+    [reward]        RewardConfig      trainer.rewards: one table per reward term (weight, kernel parameters)
+    [train]         RunConfig         the loop: iterations, modes, logging, checkpoints
 
 Resolution order (later wins): dataclass defaults, the ``--config`` file and the
 files it ``extends`` (a name like ``"paper"`` means ``trainer/configs/paper.toml``),
 ``trainer/configs/<robot>.toml`` if it exists (robot-specific trainer settings
 only, e.g. Cassie's contact-gated task reward), then ``--set`` overrides
-(``ppo.learning_rate=3e-4``, ``policy.actor_hidden=[256,256]``, values parsed as
-TOML, bare words as strings). Unknown keys are an error. The resolved
+(``ppo.learning_rate=3e-4``, ``policy.actor_hidden=[256,256]``, ``reward.task.weight=1``,
+values parsed as TOML, bare words as strings). Unknown keys are an error. The resolved
 configuration is stored in every checkpoint and in ``RUN/config.toml``.
 """
 
@@ -30,7 +31,9 @@ from typing import Any
 from motionkit.errors import ConfigError
 from trainer.amp import AMPConfig
 from trainer.networks import ActorCriticConfig
+from trainer.config_legacy import reward_tables as legacy_reward_tables
 from trainer.ppo import PPOConfig
+from trainer.rewards.terms import RewardConfig
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 
@@ -58,8 +61,6 @@ class EnvConfig:
     # initial states
     rsi_prob: float = 0.1  # reference state initialisation probability
     random_heading: bool = True  # random yaw at every reset (RSI and nominal)
-    # task reward
-    task_reward_requires_contact: bool = False  # Cassie (Eq. 7): r_task only while a foot touches the ground
     # MT baseline: a phase-indexed reference clip per env (looped); the next step's reference joint positions
     # (minus nominal) are appended to policy and value observations; info["tracking"] has the MT reward terms
     reference_tracking: bool = False
@@ -96,26 +97,6 @@ class RunConfig:
     device: str = "cpu"
     mode: str = "multi"  # multi (skill-conditioned policy and D) | nscd (D unconditioned) | ss (one skill)
     single_skill: str = ""  # skill name for mode = "ss" (default: the dataset's first skill)
-    reward: str = "amp"  # amp (style + task) | ec (energy baseline: task + alive - energy) | mt (tracking); ec/mt: no style, no D updates
-    w_style: float = 2.0
-    w_task: float = 1.0
-    w_energy: float = 0.0  # energy penalty -w_energy sum|tau qdot| / (m g) (trainer/rewards.py); 0 = off
-    alive_bonus: float = 0.0  # added to every step's reward
-    # regularisation extras (the paper's G1 sim-to-real terms, SPEC 4): + sum_k w_k exp(-rho_k e_k) over
-    # trainer.env.REGULARIZATION_TERMS: action_rate (action units^2), angular_velocity ((rad/s)^2),
-    # torque ((N m)^2), nominal_pose (rad^2); all weights 0 = off (the paper's robots other than G1)
-    reg_weights: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
-    reg_scales: tuple[float, ...] = (0.05, 0.1, 1e-4, 1.0)
-    # feet air time (a task-reward extra against high-cadence shuffling, after legged_gym's feet_air_time):
-    # + w_air_time sum_feet (t_air - target) at every touchdown; target = air_time_target (s) or, with 0,
-    # each skill's mean reference swing duration (dataset foot contacts); 0 = off (the paper)
-    w_air_time: float = 0.0
-    air_time_target: float = 0.0
-    # MT (reward = "mt"): r = sum_k w_k exp(-rho_k err_k^2), terms in trainer.env.TRACKING_TERMS order:
-    # q_lower (rad^2), q_upper, qdot ((rad/s)^2), position (root xy, m^2), velocity (vs target, (m/s)^2),
-    # orientation (rad^2), angular velocity ((rad/s)^2), torque ((N m)^2), contact_force (weight shares^2)
-    mt_weights: tuple[float, ...] = (0.25, 0.1, 0.1, 0.1, 0.15, 0.1, 0.05, 0.05, 0.1)
-    mt_scales: tuple[float, ...] = (5.0, 5.0, 0.01, 2.0, 4.0, 5.0, 0.1, 1e-4, 2.0)
     disc_batch_size: int = 4096  # reference and policy windows per discriminator update
     disc_updates: int = 0  # discriminator updates per iteration; 0 = ppo.num_learning_epochs * ppo.num_mini_batches
     disc_warmup_iterations: int = 0  # iterations with style reward 0 while D trains
@@ -134,58 +115,44 @@ class TrainConfig:
     policy: ActorCriticConfig = field(default_factory=ActorCriticConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     amp: AMPConfig = field(default_factory=AMPConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
     train: RunConfig = field(default_factory=RunConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return {s: _section_dict(getattr(self, s)) for s in SECTIONS}
 
     def to_toml(self) -> str:
-        lines = []
+        lines: list[str] = []
         for s, values in self.to_dict().items():
-            lines.append(f"[{s}]")
-            for k, v in values.items():
-                lines.append(f"{k} = {_toml_value(v)}")
-            lines.append("")
+            _toml_table(s, values, lines)
         return "\n".join(lines)
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any], where: str = "config") -> "TrainConfig":
         cfg = cls()
-        apply_dict(cfg, _migrate(raw), where)
+        apply_dict(cfg, raw, where)
         return cfg
 
 
-# MT terms before the global-position and contact-force terms were added (checkpoints written until
-# 2026-12-13): q_lower, q_upper, qdot, velocity, orientation, angular_velocity, torque
-_MT_TERMS_V1 = 7
-_MT_V1_TO_V2 = (0, 1, 2, None, 3, 4, 5, 6, None)  # new term k <- old term (None: the new terms)
-
-
-def _migrate(raw: dict[str, Any]) -> dict[str, Any]:
-    """Read configurations stored by earlier versions: 7 MT weights/scales become the 9 of today with the
-    two new terms at weight 0 (so an old run keeps its reward; its scales get today's defaults)."""
-    train = raw.get("train")
-    if not isinstance(train, dict) or len(train.get("mt_weights", ())) != _MT_TERMS_V1:
-        return raw
-    new_w, new_s = RunConfig().mt_weights, RunConfig().mt_scales
-    w, sc = list(train["mt_weights"]), list(train.get("mt_scales", new_s))
-    if len(sc) != _MT_TERMS_V1:
-        return raw  # inconsistent: let validation name the problem
-    train = {**train,
-             "mt_weights": [0.0 if o is None else w[o] for o in _MT_V1_TO_V2],
-             "mt_scales": [new_s[k] if o is None else sc[o] for k, o in enumerate(_MT_V1_TO_V2)]}
-    return {**raw, "train": train}
-
-
-SECTIONS = ("env", "domain_rand", "policy", "ppo", "amp", "train")
+SECTIONS = ("env", "domain_rand", "policy", "ppo", "amp", "reward", "train")
 
 
 def _section_dict(obj: Any) -> dict[str, Any]:
     out = {}
     for f in dataclasses.fields(obj):
         v = getattr(obj, f.name)
-        out[f.name] = list(v) if isinstance(v, tuple) else v
+        out[f.name] = _section_dict(v) if dataclasses.is_dataclass(v) else list(v) if isinstance(v, tuple) else v
     return out
+
+
+def _toml_table(name: str, values: dict[str, Any], lines: list[str]) -> None:
+    """``[name]`` with its scalar keys, then its sub-tables as ``[name.key]``."""
+    scalars = [f"{k} = {_toml_value(v)}" for k, v in values.items() if not isinstance(v, dict)]
+    if scalars or not values:
+        lines += [f"[{name}]", *scalars, ""]
+    for k, v in values.items():
+        if isinstance(v, dict):
+            _toml_table(f"{name}.{k}", v, lines)
 
 
 def _toml_value(v: Any) -> str:
@@ -236,20 +203,33 @@ def _coerce(value: Any, current: Any, key: str, where: str) -> Any:
 
 
 def apply_dict(cfg: TrainConfig, raw: dict[str, Any], where: str = "config") -> None:
-    """Write ``{section: {key: value}}`` into ``cfg``, checking section and key names and types."""
-    for section, values in raw.items():
+    """Write ``{section: {key: value}}`` into ``cfg``, checking section and key names and types.
+
+    A configuration written before the ``[reward]`` section (``train.w_style``, positional
+    ``train.reg_weights`` / ``train.mt_weights``, ``env.task_reward_requires_contact``) is read as the
+    equivalent reward table (:func:`trainer.config_legacy.reward_tables`)."""
+    for section, values in legacy_reward_tables(raw).items():
         if section in ("extends", "robots"):
             continue
         if section not in SECTIONS:
             raise ConfigError(f"unknown section [{section}] (known: {', '.join(SECTIONS)})", where)
         if not isinstance(values, dict):
             raise ConfigError(f"[{section}] must be a table", where)
-        obj = getattr(cfg, section)
-        names = {f.name for f in dataclasses.fields(obj)}
-        for key, value in values.items():
-            if key not in names:
-                raise ConfigError(f"unknown key {section}.{key} (known: {', '.join(sorted(names))})", where)
-            setattr(obj, key, _coerce(value, getattr(obj, key), f"{section}.{key}", where))
+        _apply_table(getattr(cfg, section), values, section, where)
+
+
+def _apply_table(obj: Any, values: dict[str, Any], name: str, where: str) -> None:
+    names = {f.name for f in dataclasses.fields(obj)}
+    for key, value in values.items():
+        if key not in names:
+            raise ConfigError(f"unknown key {name}.{key} (known: {', '.join(sorted(names))})", where)
+        current = getattr(obj, key)
+        if dataclasses.is_dataclass(current):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{name}.{key} must be a table", where)
+            _apply_table(current, value, f"{name}.{key}", where)
+        else:
+            setattr(obj, key, _coerce(value, current, f"{name}.{key}", where))
 
 
 def config_path(name_or_path: str | Path) -> Path:
@@ -290,14 +270,23 @@ def parse_override(text: str) -> tuple[str, str, Any]:
         raise ConfigError(f"--set expects section.key=value, got '{text}'")
     key, value_text = text.split("=", 1)
     key = key.strip()
-    if key.count(".") != 1:
+    if key.count(".") < 1:
         raise ConfigError(f"--set key must be section.key (e.g. ppo.learning_rate), got '{key}'")
-    section, name = key.split(".")
+    section, name = key.split(".", 1)
     try:
         value = tomllib.loads(f"v = {value_text.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = value_text.strip()
     return section, name, value
+
+
+def override_dict(section: str, key: str, value: Any) -> dict[str, Any]:
+    """``("reward", "task.weight", 1)`` -> ``{"reward": {"task": {"weight": 1}}}``."""
+    *tables, last = key.split(".")
+    inner: dict[str, Any] = {last: value}
+    for t in reversed(tables):
+        inner = {t: inner}
+    return {section: inner}
 
 
 def resolve(
@@ -325,7 +314,7 @@ def resolve(
             apply_dict(cfg, raw, str(rp))
     for text in overrides:
         section, name, value = parse_override(text)
-        apply_dict(cfg, {section: {name: value}}, f"--set {text}")
+        apply_dict(cfg, override_dict(section, name, value), f"--set {text}")
     validate(cfg)
     return cfg
 
@@ -355,22 +344,12 @@ def validate(cfg: TrainConfig) -> None:
             raise ConfigError(f"domain_rand.{f.name} must be [lo, hi] with lo <= hi")
     if t.rollout_dtype not in ("float32", "bfloat16"):
         raise ConfigError(f"train.rollout_dtype must be float32 or bfloat16, not '{t.rollout_dtype}'")
-    if t.reward not in ("amp", "ec", "mt"):
-        raise ConfigError(f"train.reward must be amp, ec or mt, not '{t.reward}'")
-    if t.reward == "mt" and not e.reference_tracking:
-        raise ConfigError("train.reward = 'mt' needs env.reference_tracking = true")
-    if len(t.mt_weights) != 9 or len(t.mt_scales) != 9:
-        raise ConfigError("train.mt_weights and train.mt_scales need 9 values (trainer.env.TRACKING_TERMS: q_lower, "
-                          "q_upper, qdot, position, velocity, orientation, angular_velocity, torque, contact_force)")
-    if t.w_air_time < 0 or t.air_time_target < 0:
-        raise ConfigError("train.w_air_time and train.air_time_target must be >= 0")
-    if len(t.reg_weights) != 4 or len(t.reg_scales) != 4:
-        raise ConfigError("train.reg_weights and train.reg_scales need 4 values (trainer.env.REGULARIZATION_TERMS: "
-                          "action_rate, angular_velocity, torque, nominal_pose)")
-    if min(t.reg_weights) < 0 or min(t.reg_scales) < 0:
-        raise ConfigError("train.reg_weights and train.reg_scales must be >= 0")
-    if t.w_energy < 0:
-        raise ConfigError("train.w_energy must be >= 0 (it is the weight of a penalty)")
+    if cfg.reward.uses_tracking and not e.reference_tracking:
+        raise ConfigError("reward.tracking terms (the MT baseline) need env.reference_tracking = true")
+    for key, v in _leaves("reward", _section_dict(cfg.reward)):
+        if isinstance(v, float) and not (math.isfinite(v) and v >= 0):
+            raise ConfigError(f"{key} must be a finite number >= 0 (the energy weight is that of a penalty), "
+                              f"not {v!r}")
     if t.mode not in ("multi", "nscd", "ss"):
         raise ConfigError(f"train.mode must be multi, nscd or ss, not '{t.mode}'")
     if cfg.amp.mismatched_negatives and t.mode != "multi":
@@ -384,14 +363,22 @@ def validate(cfg: TrainConfig) -> None:
     _validate_numbers(cfg)
 
 
+def _leaves(prefix: str, d: dict[str, Any]):
+    """``(dotted key, value)`` of every non-table value of a nested dict."""
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _leaves(f"{prefix}.{k}", v)
+        else:
+            yield f"{prefix}.{k}", v
+
+
 def _validate_numbers(cfg: TrainConfig) -> None:
     """Ranges of the optimisation settings, and no NaN anywhere; each problem one ConfigError line."""
     for s in SECTIONS:
-        for f in dataclasses.fields(getattr(cfg, s)):
-            v = getattr(getattr(cfg, s), f.name)
-            vals = v if isinstance(v, tuple) else (v,)
+        for key, v in _leaves(s, _section_dict(getattr(cfg, s))):
+            vals = v if isinstance(v, list) else (v,)
             if any(isinstance(x, float) and math.isnan(x) for x in vals):
-                raise ConfigError(f"{s}.{f.name} is nan")
+                raise ConfigError(f"{key} is nan")
     p, a, t = cfg.ppo, cfg.amp, cfg.train
 
     def need(ok: bool, text: str) -> None:
@@ -427,9 +414,6 @@ def _validate_numbers(cfg: TrainConfig) -> None:
     need(all(h >= 1 for h in (*cfg.policy.actor_hidden, *cfg.policy.critic_hidden, *a.hidden)),
          "hidden layer sizes (policy.actor_hidden, policy.critic_hidden, amp.hidden) must be >= 1")
     positive("policy.init_noise_std", cfg.policy.init_noise_std)
-    for name in ("w_style", "w_task"):
-        v = getattr(t, name)
-        need(math.isfinite(v) and v >= 0, f"train.{name} must be a finite number >= 0, not {v!r}")
     need(t.disc_updates >= 0 and t.torch_threads >= 1 and t.keep_checkpoints >= 1 and t.log_every >= 1,
          "train.disc_updates >= 0, train.torch_threads, train.keep_checkpoints and train.log_every >= 1 needed")
     need(t.max_wall_s >= 0, "train.max_wall_s must be >= 0 (0 = no limit)")

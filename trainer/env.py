@@ -96,16 +96,8 @@ from motionkit.robot import RobotSpec
 from trainer.config import DomainRandConfig, EnvConfig
 from trainer.draws import TorchDraws
 from trainer.physics import PhysicsError, make_physics
-from trainer.rewards import contact_force_error, mechanical_power, support_share
-
-
-
-# MT reward terms (Piseno et al. IV-A, in the paper's order; definitions in LocomotionEnv.tracking_errors)
-# Regularisation terms (the paper's sim-to-real extras for G1, SPEC 4): squared magnitudes of the action change,
-# base angular velocity, joint torques and the offset from the nominal pose; weighed by train.reg_weights/reg_scales
-REGULARIZATION_TERMS = ("action_rate", "angular_velocity", "torque", "nominal_pose")
-TRACKING_TERMS = ("q_lower", "q_upper", "qdot", "position", "velocity", "orientation", "angular_velocity", "torque",
-                  "contact_force")
+from trainer.rewards.kernels import contact_force_error, mechanical_power, support_share, task_reward
+from trainer.rewards.terms import REGULARIZATION_TERMS, TRACKING_TERMS  # noqa: F401  (the measurements' names)
 
 
 # --------------------------------------------------------------------------- model
@@ -427,10 +419,6 @@ class LocomotionEnv:
         self.val_hist = xp.zeros((N, H, vf), dtype=f, device=dev)
         self.amp_hist = xp.zeros((N, self.amp_history, self.feature_spec.dim), dtype=f, device=dev)
         self._feat_prev = None  # FeatureState of every env one control step ago (set at the first reset)
-        self.always_terminal_value_obs = False  # info["terminal_value_obs"] only when some env timed out
-        # info["regularization"] and info["air_time_at_touchdown"] (inputs of the optional reward extras,
-        # train.reg_weights / train.w_air_time) only when asked for: the Trainer sets it when they are on
-        self.reward_extras = False
         self.reference_frame = xp.full(N, -1, dtype=i64, device=dev)  # dataset frame of the last RSI reset, -1: nominal
         self.termination_counts = xp.zeros(3, dtype=i64, device=dev)  # height, tilt, contact (cumulative)
         self._rows = xp.arange(N, device=dev)
@@ -492,6 +480,44 @@ class LocomotionEnv:
         """Current discriminator windows ``(N, H*D + S)`` (float64 numpy; float32 torch on the warp backend)."""
         return amp_observation(self.amp_hist, self.skill, self.num_skills)
 
+    # ------------------------------------------------------------------ commands, episode limit, readings
+    def command(self) -> tuple[np.ndarray, np.ndarray]:
+        """The commanded skill ids ``(N,)`` and target velocities ``(N, 2)`` (m/s, heading frame); host copies."""
+        return self._host(self.skill), self._host(self.target_vel)
+
+    def set_command(self, ids: Any, skill: Any = None, velocity: Any = None) -> None:
+        """Command envs ``ids`` (an index array, a list or a slice): skill ids and/or target velocities ``(2,)``
+        or ``(len(ids), 2)``; takes effect in the next observation. An MT env keeps tracking its clip until
+        :meth:`restart_tracking`."""
+        ids = ids if isinstance(ids, slice) else self._like(np.asarray(ids, dtype=np.int64))
+        if skill is not None:
+            self.skill[ids] = self._like(np.asarray(skill, dtype=np.int64))
+        if velocity is not None:
+            self.target_vel[ids] = self._like(np.asarray(velocity, dtype=float), float)
+
+    def restrict_skills(self, skills: Sequence[int]) -> None:
+        """Draw only these skill ids at resets from now on."""
+        choices = np.asarray(list(skills), dtype=np.int64)
+        if len(choices) == 0 or choices.min() < 0 or choices.max() >= self.num_skills:
+            raise ValueError("skills must be ids in [0, num_skills)")
+        self.skill_choices = choices
+        self._skill_choices_x = self._x(choices)
+
+    def set_episode_limit(self, steps: int) -> None:
+        """Episodes time out after ``steps`` control steps (default: ``env.episode_length_s``)."""
+        self.max_episode_steps = int(steps)
+
+    def base_velocity(self) -> torch.Tensor:
+        """``(N, 3)`` root linear velocity in the heading frame at the current state, float32 on ``device``
+        (the numbers of the value observation; ``info["base_velocity"]`` is the same at a step's reached state)."""
+        a, v = self.root_qpos, self.root_dof
+        yaw = X.yaw_of_quat(X.normalize(self._qpos[:, a + 3:a + 7]))
+        return self._to_torch(_rotate_z(self._qvel[:, v:v + 3], self.xp.cos(yaw), -self.xp.sin(yaw)))
+
+    def foot_contacts(self) -> np.ndarray:
+        """``(N, 2)`` bool: whether the left and right foot touch the ground (host copy)."""
+        return self._host(self._sensordata[:, self._sensor["contact_feet"]] > 0)
+
     def step(self, actions: torch.Tensor | np.ndarray):
         """One control step of every environment (see the module docstring)."""
         xp = self.xp
@@ -506,7 +532,7 @@ class LocomotionEnv:
         raw_target = self.q_nominal + cfg.action_scale * a
         alpha = cfg.action_filter_alpha
         self.target = xp.clip(alpha * raw_target + (1.0 - alpha) * self.target, self.ctrl_lo, self.ctrl_hi)
-        action_rate = ((a - self.prev_action) ** 2).sum(1) if self.reward_extras else None
+        action_rate = ((a - self.prev_action) ** 2).sum(1)
         self.prev_action = a
 
         if self.dr is not None:
@@ -524,9 +550,10 @@ class LocomotionEnv:
         quat = X.normalize(qpos[:, self.root_qpos + 3:self.root_qpos + 7])
         yaw = X.yaw_of_quat(quat)
         c, s = xp.cos(yaw), xp.sin(yaw)
-        v = qvel[:, self.root_dof:self.root_dof + 3]
-        v_local_xy = xp.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], axis=1)
-        task = xp.clip(1.0 - xp.linalg.vector_norm(self.target_vel - v_local_xy, axis=1), 0.0, None)
+        v_heading = _rotate_z(qvel[:, self.root_dof:self.root_dof + 3], c, -s)  # base velocity, heading frame
+        v_local_xy = v_heading[:, :2]
+        velocity_error = xp.linalg.vector_norm(self.target_vel - v_local_xy, axis=1)
+        task = task_reward(velocity_error)
         sd = self._sensordata
         foot_down = sd[:, self._sensor["contact_feet"]] > 0
         feet_contact = xp.any(foot_down, axis=1)
@@ -536,8 +563,6 @@ class LocomotionEnv:
         air_at_touchdown = xp.where(touchdown, self.feet_air_time, xp.zeros_like(self.feet_air_time))
         self.feet_air_time = xp.where(foot_down, xp.zeros_like(self.feet_air_time), self.feet_air_time)
         self._feet_down = foot_down
-        if cfg.task_reward_requires_contact:
-            task = task * feet_contact
         tracking = None
         if cfg.reference_tracking:
             self._advance_tracking()
@@ -557,15 +582,16 @@ class LocomotionEnv:
             "power": self._to_torch(mechanical_power(self._force, qvel[:, self.act_dof])),
             "terminated": self._tensor(terminated),
             "task_reward": self._to_torch(task),
+            "velocity_error": self._tensor(velocity_error),  # ||v* - v|| in the backend's precision
+            "base_velocity": self._to_torch(v_heading),
             "feet_contact": self._tensor(feet_contact),
             "skill": self._tensor(self.skill, copy=True),
+            "regularization": {k: self._to_torch(v) for k, v in self.regularization_errors(action_rate).items()},
+            "air_time_at_touchdown": self._to_torch(air_at_touchdown),  # (N, 2) s; 0 without a touchdown
         }
-        if self.reward_extras:
-            info["regularization"] = {k: self._to_torch(v) for k, v in self.regularization_errors(action_rate).items()}
-            info["air_time_at_touchdown"] = self._to_torch(air_at_touchdown)  # (N, 2) s; 0 without a touchdown
         if tracking is not None:
             info["tracking"] = {k: self._to_torch(v) for k, v in tracking.items()}
-        if timeouts.any() or self.always_terminal_value_obs:
+        if timeouts.any():
             info["terminal_value_obs"] = self._to_torch(self._value_obs())
         done_ids = self._ids(dones)
         info["episode_length"] = self._host(self.episode_step[done_ids])

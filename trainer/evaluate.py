@@ -418,11 +418,9 @@ def method_label(policy: LoadedPolicy) -> str:
 
     ``Ours`` (AMP, skill-conditioned policy and discriminator), ``NSCD``, ``SS-<skill>``, ``EC``, ``MT``.
     """
-    t = policy.cfg.train
-    if t.reward == "mt":
-        return "MT"
-    if t.reward == "ec":
-        return "EC"
+    t, method = policy.cfg.train, policy.cfg.reward.method
+    if method in ("mt", "ec"):
+        return method.upper()
     if t.mode == "nscd":
         return "NSCD"
     if t.mode == "ss":

@@ -62,10 +62,10 @@ from trainer import checkpoint, distributed
 from trainer.amp import AMPTrainer
 from trainer.config import TrainConfig
 from trainer.distributed import DistContext
-from trainer.env import REGULARIZATION_TERMS, TRACKING_TERMS, LocomotionEnv, PhysicsError
+from trainer.env import LocomotionEnv, PhysicsError
 from trainer.networks import ActorCritic
 from trainer.ppo import PPO, PolicyStep
-from trainer.rewards import exp_terms_reward, tracking_reward
+from trainer.rewards import RewardTable
 
 # keys that may differ between a run and its --resume
 RESUMABLE_CHANGES = {
@@ -192,23 +192,20 @@ class Trainer:
             domain_rand=cfg.domain_rand, seed=seed + 3, device=self.device, backend=cfg.env.backend,
         )
         env = self.env
-        env.reward_extras = any(t.reg_weights) or t.w_air_time > 0
         self.hd = ds.history * ds.feature_dim
         self.actor_critic = ActorCritic(env.obs_dim, env.value_obs_dim, env.num_actions, cfg.policy)
         self.ppo = PPO(self.actor_critic, env.num_envs, cfg.ppo, self.device, parallel=self.parallel)
         self.amp = AMPTrainer(self.hd, S if self.disc_conditioned else 0, cfg.amp, self.device,
                               parallel=self.parallel)
         self.disc_updates = t.disc_updates or cfg.ppo.num_learning_epochs * cfg.ppo.num_mini_batches
+        self.reward = RewardTable(cfg.reward, env.robot_weight,
+                                  self._air_time_targets() if cfg.reward.air_time.weight else None)
+        self.use_style = cfg.reward.uses_style
         T, N = cfg.ppo.num_steps_per_env, env.num_envs
         self.amp_rollout = torch.zeros(T, N, env.amp_obs_dim, device=self.device)
-        self.task_rollout = torch.zeros(T, N, device=self.device)
-        self.energy_rollout = torch.zeros(T, N, device=self.device)  # the energy term -w_e P / (m g)
-        self.reg_rollout = torch.zeros(T, N, device=self.device)  # the regularisation extras (train.reg_weights)
-        self.air_rollout = torch.zeros(T, N, device=self.device)  # the feet air-time term (train.w_air_time)
-        self.air_target = self._air_time_targets() if t.w_air_time else None
-        self.power_rollout = torch.zeros(T, N, device=self.device)  # P = sum |tau qdot| (W)
-        self.tracking_rollout = torch.zeros(T, N, device=self.device)  # MT reward (train.reward = "mt")
-        self.use_style = t.reward == "amp"
+        # the reward's breakdown per step ({group: (T, N)}, trainer.rewards.table) and the power P (W)
+        self.reward_rollout = {g: torch.zeros(T, N, device=self.device) for g in self.reward.groups}
+        self.power_rollout = torch.zeros(T, N, device=self.device)
 
         self.iteration = 0
         self.wall_s = 0.0
@@ -221,21 +218,21 @@ class Trainer:
 
     # ------------------------------------------------------------------ pieces
     def _air_time_targets(self) -> torch.Tensor:
-        """Per skill id: the swing duration (s) the air-time term asks for: ``train.air_time_target``, or
+        """Per skill id: the swing duration (s) the air-time term asks for: ``reward.air_time.target``, or
         (0) the skill's mean reference swing duration from the dataset's foot contacts."""
         S = self.ds.num_skills
-        if self.cfg.train.air_time_target > 0:
-            return torch.full((S,), float(self.cfg.train.air_time_target), device=self.device)
+        if self.cfg.reward.air_time.target > 0:
+            return torch.full((S,), float(self.cfg.reward.air_time.target), device=self.device)
         from trainer.evaluate import reference_gait
 
         if self.ds.foot_contact is None:
-            raise ConfigError("train.w_air_time with air_time_target = 0 takes the swing durations from the "
+            raise ConfigError("reward.air_time with target = 0 takes the swing durations from the "
                               "dataset's foot_contact, which this file lacks: pack it again", self.ds.path)
         gait = reference_gait(self.ds)
         swing = [gait[name]["swing_s"] for name in self.ds.skill_names]
         bad = [n for n, v in zip(self.ds.skill_names, swing) if not math.isfinite(v)]
         if bad:
-            raise ConfigError(f"skills {bad} have no complete swing phase in their clips: set train.air_time_target",
+            raise ConfigError(f"skills {bad} have no complete swing phase in their clips: set reward.air_time.target",
                               self.ds.path)
         return torch.tensor(swing, dtype=torch.float32, device=self.device)
 
@@ -280,33 +277,17 @@ class Trainer:
         if self.obs is None:
             self.obs, self.value_obs = env.reset()
         obs, vobs = self.obs, self.value_obs
-        t_cfg = self.cfg.train
         feet = 0.0
         bf16 = self._bf16_actor_critic() if self.cfg.train.rollout_dtype == "bfloat16" else None
         for t in range(self.cfg.ppo.num_steps_per_env):
             step = ppo.act(obs, vobs) if bf16 is None else self._act_bf16(bf16, obs, vobs)
-            obs, vobs, task, dones, timeouts, info = env.step(step.actions)
+            obs, vobs, _, dones, timeouts, info = env.step(step.actions)
             boot = info["terminal_value_obs"] if bool(timeouts.any()) else None
-            energy = -t_cfg.w_energy * info["power"] / env.robot_weight
-            if t_cfg.reward == "mt":  # the tracking terms replace the task reward (their velocity term tracks v*)
-                base = tracking_reward(info["tracking"], t_cfg.mt_weights, t_cfg.mt_scales, TRACKING_TERMS)
-                self.tracking_rollout[t] = base
-            else:
-                base = t_cfg.w_task * task
-            reg = (exp_terms_reward(info["regularization"], t_cfg.reg_weights, t_cfg.reg_scales, REGULARIZATION_TERMS)
-                   if any(t_cfg.reg_weights) else torch.zeros_like(task))
-            self.reg_rollout[t] = reg
-            if self.air_target is not None:  # + w sum_feet (air time - target) at each touchdown
-                air = info["air_time_at_touchdown"]
-                target = self.air_target[info["skill"]].unsqueeze(-1)
-                reg_air = t_cfg.w_air_time * ((air - target) * (air > 0)).sum(-1)
-            else:
-                reg_air = torch.zeros_like(task)
-            self.air_rollout[t] = reg_air
-            ppo.process_env_step(step, base + t_cfg.alive_bonus + energy + reg + reg_air, dones, timeouts, boot)
+            reward, parts = self.reward.step(info)
+            ppo.process_env_step(step, reward, dones, timeouts, boot)
             self.amp_rollout[t] = info["amp_obs"]
-            self.task_rollout[t] = task
-            self.energy_rollout[t] = energy
+            for g, v in parts.items():
+                self.reward_rollout[g][t] = v
             self.power_rollout[t] = info["power"]
             feet += float(info["feet_contact"].float().mean())
             self.episode_lengths.extend(info["episode_length"].tolist())
@@ -336,13 +317,13 @@ class Trainer:
         T, N = cfg.ppo.num_steps_per_env, self.env.num_envs
 
         feats, cond = self._split(self.amp_rollout.reshape(T * N, -1))
+        style = style_used = None
         if self.use_style:
             style = self.amp.style_reward(feats, cond).reshape(T, N)
             style_used = torch.zeros_like(style) if self.iteration < t_cfg.disc_warmup_iterations else style
-            self.ppo.storage.rewards += t_cfg.w_style * style_used
+            self.reward.add_style(self.ppo.storage.rewards, style_used)
             self.amp.replay_buffer.insert(feats, cond)
-        else:  # train.reward = "ec": no style reward, the discriminator is not trained
-            style = style_used = torch.full((T, N), float("nan"), device=self.device)
+        # else (EC, MT: reward.style.weight = 0): no style reward, the discriminator is not trained
         self.ppo.compute_returns(self.value_obs)
 
         disc: dict[str, float] = {}
@@ -358,17 +339,8 @@ class Trainer:
 
         values = {
             "episode_length": float(np.mean(self.episode_lengths)) if self.episode_lengths else float("nan"),
-            "task_reward": float(self.task_rollout.mean()),
-            "style_reward": float(style.mean()),
-            "energy_reward": float(self.energy_rollout.mean()),
-            "regularization_reward": float(self.reg_rollout.mean()),
-            "air_time_reward": float(self.air_rollout.mean()),
+            **self.reward.log_values(self.reward_rollout, style, style_used),
             "power": float(self.power_rollout.mean()),
-            "reward": float((self.tracking_rollout.mean() if t_cfg.reward == "mt" else t_cfg.w_task * self.task_rollout.mean())
-                            + t_cfg.alive_bonus + self.energy_rollout.mean() + self.reg_rollout.mean()
-                            + self.air_rollout.mean()
-                            + (t_cfg.w_style * style_used.mean() if self.use_style else 0.0)),
-            **({"tracking_reward": float(self.tracking_rollout.mean())} if t_cfg.reward == "mt" else {}),
             "disc_acc_reference": disc.get("acc_reference", float("nan")),
             "disc_acc_policy": disc.get("acc_policy", float("nan")),
             "disc_loss": disc.get("loss", float("nan")),
@@ -684,9 +656,7 @@ def rollout_stats(
         names = list(ck["skill_names"])
         if skill not in names:
             raise MotionkitError(f"unknown skill {skill!r} (the policy's skills: {', '.join(names)})", checkpoint_path)
-        env.skill_choices = np.array([names.index(skill)], dtype=np.int64)
-        env._skill_choices_x = env._x(env.skill_choices)
-    env.always_terminal_value_obs = True
+        env.restrict_skills([names.index(skill)])
     obs, _ = env.reset()
     recorder = None
     if rrd is not None or png is not None:
@@ -701,15 +671,16 @@ def rollout_stats(
     acc = {s: {"episodes": 0, "falls": 0, "running": 0, "lengths": [], "vx": [], "vx_target": [], "task": [],
                "style": []} for s in range(len(names))}
     for _ in range(steps):
-        skill = env.skill.copy()
-        vt = env.target_vel[:, 0].copy()
+        skill, target = env.command()
+        vt = target[:, 0]
         a = ac.act_inference(obs) if deterministic else ac.distribution(obs).sample()
-        obs, _, task, dones, timeouts, info = env.step(a)
+        obs, _, _, dones, timeouts, info = env.step(a)
         if recorder is not None:
             recorder.sample()
+        task = tr.reward.task(info)
         feats, cond = tr._split(info["amp_obs"])
         style = tr.amp.style_reward(feats, cond).numpy()
-        vx = info["terminal_value_obs"][:, (env.layout.history - 1) * env.layout.value_frame + env.layout.policy_frame]
+        vx = info["base_velocity"][:, 0]
         for s in acc:
             m = skill == s
             acc[s]["vx"] += vx.numpy()[m].tolist()
@@ -720,9 +691,10 @@ def rollout_stats(
             acc[int(s)]["episodes"] += 1
             acc[int(s)]["falls"] += int(not to)
             acc[int(s)]["lengths"].append(int(length))
+    skill, _ = env.command()
     for i in range(env.num_envs):  # running episodes count with their current length, and as not fallen
-        acc[int(env.skill[i])]["lengths"].append(int(env.episode_step[i]))
-        acc[int(env.skill[i])]["running"] += 1
+        acc[int(skill[i])]["lengths"].append(int(env.episode_step[i]))
+        acc[int(skill[i])]["running"] += 1
 
     def summary(d: dict[str, Any]) -> dict[str, float]:
         n_ep = d["episodes"] + 0
