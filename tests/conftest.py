@@ -14,7 +14,7 @@ import mujoco  # noqa: E402
 def _mujoco_warning(msg: str) -> None:
     """MuJoCo's default warning handler appends to MUJOCO_LOG.TXT in the working directory (the
     checkout when pytest runs there); send warnings to the log pytest captures instead. The
-    per-model warning counters (``MjData.warning``) that trainer.physics checks are unaffected."""
+    per-model warning counters (``MjData.warning``) that trainer.backends check are unaffected."""
     logging.getLogger("mujoco").warning(msg)
 
 

@@ -12,7 +12,10 @@ import torch
 
 from motionkit.errors import MotionkitError
 from trainer.config import resolve
-from trainer.evaluate import evaluate, load_eval_dataset, load_policy, reference_clips, run_episodes
+from trainer.evaluation.evaluate import evaluate
+from trainer.evaluation.policy import load_eval_dataset, load_policy
+from trainer.evaluation.summary import reference_clips
+from trainer.evaluation.rollout import run_episodes
 from trainer.fit import Trainer
 from trainer.synthetic import synthetic_dataset
 
@@ -198,8 +201,7 @@ def test_schedule_transitions(runs, tmp_path, capsys):
 def test_gait_metrics_against_constructed_contacts(runs):
     from motionkit.dataset import read_dataset
     from motionkit.quality import gait_statistics
-    from trainer.evaluate import episode_gait, reference_gait
-
+    from trainer.evaluation.gait import episode_gait, reference_gait
     fps = 30.0
     t = np.arange(120)
     walk = np.stack([(t % 30) < 18, ((t + 15) % 30) < 18], axis=1)

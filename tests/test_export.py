@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from trainer.config import resolve
-from trainer.evaluate import load_eval_dataset, load_policy, make_env
+from trainer.evaluation.policy import load_eval_dataset, load_policy, make_env
 from trainer.export import export_policy, sidecar_path
 from trainer.fit import Trainer
 from trainer.synthetic import synthetic_dataset

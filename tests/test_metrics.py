@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from trainer import metrics as M
+from trainer.evaluation import metrics as M
 
 
 def periodic_reference(frames: int = 180, period: int = 90, joints: int = 4) -> np.ndarray:

@@ -298,8 +298,7 @@ def test_mt_fit_eval_schedule_export(cut_dataset, tmp_path, capsys):
     ref = side["reference"]
     ds = read_dataset(data)
     assert [c["frames"] for c in ref["clips"]] == list(ds.clip_frames) and ref["cycles"]
-    from trainer.evaluate import load_policy, make_env
-
+    from trainer.evaluation.policy import load_policy, make_env
     pol = load_policy(run)
     env = make_env(pol, ds, 2, dr=False, seed=1, skills=pol.trained_skills)
     o, _ = env.reset()

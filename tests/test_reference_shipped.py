@@ -40,7 +40,8 @@ def _clean(x):
 
 
 def shipped_results(tmp: Path) -> dict:
-    from trainer.evaluate import evaluate_checkpoint, load_policy
+    from trainer.evaluation.evaluate import evaluate_checkpoint
+    from trainer.evaluation.policy import load_policy
     from trainer.export import export_policy
     from trainer.fit import rollout_stats
     from trainer.schedule import Segment, run_schedule

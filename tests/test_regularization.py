@@ -116,8 +116,7 @@ def test_feet_air_time_counts_swing_and_reports_touchdowns():
 
 def test_air_time_reward_uses_each_skills_reference_swing(tmp_path):
     ds = synthetic_dataset("bhl", tmp_path / "bhl.h5", features=("joint_pos", "joint_vel", "feet_pos_local", "feet_vel_local"))
-    from trainer.evaluate import reference_gait
-
+    from trainer.evaluation.gait import reference_gait
     tiny = ["env.num_envs=4", "ppo.num_steps_per_env=4", "policy.actor_hidden=[16]", "policy.critic_hidden=[16]",
             "amp.hidden=[16]", "train.disc_batch_size=32", "train.disc_updates=1", "env.threads=1",
             "amp.replay_capacity=200", "train.iterations=1"]

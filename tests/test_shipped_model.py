@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from motionkit.paths import PROJECT_ROOT
-from trainer.evaluate import load_policy
+from trainer.evaluation.policy import load_policy
 from trainer.export import check_onnx, export_policy
 from trainer.schedule import Segment, run_schedule
 from trainer.ship import sha256_file

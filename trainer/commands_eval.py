@@ -53,9 +53,9 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from trainer.evaluate import MetricSettings, check_outputs, default_out_dir, evaluate, render_markdown, \
-        write_outputs
-
+    from trainer.evaluation.summary import MetricSettings
+    from trainer.evaluation.report import check_outputs, default_out_dir, render_markdown, write_outputs
+    from trainer.evaluation.evaluate import evaluate
     if args.schedule is not None:
         return _cmd_schedule(args)
     if args.rrd is not None:
@@ -76,7 +76,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_schedule(args: argparse.Namespace) -> int:
-    from trainer.evaluate import default_out_dir
+    from trainer.evaluation.report import default_out_dir
     from trainer.schedule import schedule_outputs
 
     if len(args.checkpoints) > 1:

@@ -95,7 +95,7 @@ from motionkit.features import (
 from motionkit.robot import RobotSpec
 from trainer.config import DomainRandConfig, EnvConfig
 from trainer.draws import TorchDraws
-from trainer.physics import PhysicsError, make_physics
+from trainer.backends import PhysicsError, make_physics
 from trainer.rewards.kernels import contact_force_error, mechanical_power, support_share, task_reward
 from trainer.rewards.terms import REGULARIZATION_TERMS, TRACKING_TERMS  # noqa: F401  (the measurements' names)
 
@@ -252,6 +252,15 @@ class ObsLayout:
     policy_dim: int
     value_dim: int
 
+    def value_slices(self) -> dict[str, slice]:
+        """Columns of the current (newest) value frame in a value observation: ``orientation``, ``q``
+        (q - q_nominal), ``qvel``, ``prev_action``, ``base_velocity`` (heading frame, 3), ``angular_velocity``."""
+        o, ori, A = (self.history - 1) * self.value_frame, self.orientation, self.num_actions
+        q = o + ori
+        return {"orientation": slice(o, q), "q": slice(q, q + A), "qvel": slice(q + A, q + 2 * A),
+                "prev_action": slice(q + 2 * A, q + 3 * A), "base_velocity": slice(q + 3 * A, q + 3 * A + 3),
+                "angular_velocity": slice(q + 3 * A + 3, q + 3 * A + 6)}
+
 
 # --------------------------------------------------------------------------- environment
 
@@ -274,7 +283,7 @@ class LocomotionEnv:
         seed: seeds every random draw of the environment.
         device: where the returned tensors live (and, with ``backend="warp"``, the simulations).
         backend: physics backend, ``mujoco`` (MuJoCo C, numpy logic on the host) or ``warp``
-            (MuJoCo Warp, torch logic on ``device``); see :mod:`trainer.physics`. Every
+            (MuJoCo Warp, torch logic on ``device``); see :mod:`trainer.backends`. Every
             observation, reward, termination and reset rule below is the same code for both.
     """
 

@@ -44,7 +44,9 @@ from torch import nn
 from motionkit.errors import MotionkitError
 from motionkit.fileio import atomic_output
 from trainer.env import LocomotionEnv
-from trainer.evaluate import LoadedPolicy, default_out_dir, load_eval_dataset, load_policy, make_env, reference_clips
+from trainer.evaluation.policy import LoadedPolicy, load_eval_dataset, load_policy, make_env
+from trainer.evaluation.report import default_out_dir
+from trainer.evaluation.summary import reference_clips
 from trainer.normalizer import RunningMeanStd
 
 EXPORT_FORMAT = "trainer.policy_export"

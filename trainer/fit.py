@@ -53,7 +53,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from motionkit.dataset import AmpDataset, AmpLoader, read_dataset
+from motionkit.dataset import AmpDataset, AmpLoader
 from motionkit.errors import ConfigError, MotionkitError, SchemaError
 from motionkit.fileio import atomic_output
 from motionkit.features import FeatureSpec
@@ -61,8 +61,10 @@ from motionkit.robot import RobotSpec
 from trainer import checkpoint, distributed
 from trainer.amp import AMPTrainer
 from trainer.config import TrainConfig
+from trainer.data import load_dataset
 from trainer.distributed import DistContext
 from trainer.env import LocomotionEnv, PhysicsError
+from trainer.evaluation.rollout import policy_steps
 from trainer.networks import ActorCritic
 from trainer.ppo import PPO, PolicyStep
 from trainer.rewards import RewardTable
@@ -88,33 +90,6 @@ class TrainingError(MotionkitError):
         super().__init__(f"iteration {iteration}: {message}{kept}")
         self.iteration = iteration
         self.checkpoint_path = checkpoint_path
-
-
-# --------------------------------------------------------------------------- dataset
-
-
-def load_dataset(path: str | Path, robot: RobotSpec) -> AmpDataset:
-    """Read a packed AMP dataset and check that it belongs to ``robot``; one-line SchemaError otherwise."""
-    ds = read_dataset(path)
-    p = Path(path)
-    if ds.robot != robot.name:
-        raise SchemaError(f"dataset is for robot '{ds.robot}', not '{robot.name}'", p)
-    if list(ds.joints) != list(robot.actuated_joints):
-        raise SchemaError(f"dataset joints do not match robot {robot.name}'s actuated joints "
-                          "(stale dataset? pack it again)", p)
-    try:
-        fs = FeatureSpec.build(robot, ds.layout.names)
-    except (ConfigError, KeyError) as e:
-        raise SchemaError(f"dataset features {list(ds.layout.names)} are not valid for robot {robot.name}: {e}", p) from None
-    if fs.layout != ds.layout:
-        raise SchemaError("dataset feature columns do not line up with this motionkit's features (pack it again)", p)
-    control_hz = 1.0 / (robot.timestep * robot.substeps)
-    if abs(ds.fps - control_hz) > 1e-6 * control_hz:
-        raise SchemaError(f"dataset is at {ds.fps:g} Hz, robot {robot.name} is controlled at {control_hz:g} Hz", p)
-    if ds.qpos.shape[1] != robot.model.nq or ds.qvel.shape[1] != robot.model.nv:
-        raise SchemaError(f"dataset qpos/qvel widths {ds.qpos.shape[1]}/{ds.qvel.shape[1]} do not match robot "
-                          f"{robot.name}'s model ({robot.model.nq}/{robot.model.nv})", p)
-    return ds
 
 
 # --------------------------------------------------------------------------- trainer
@@ -223,7 +198,7 @@ class Trainer:
         S = self.ds.num_skills
         if self.cfg.reward.air_time.target > 0:
             return torch.full((S,), float(self.cfg.reward.air_time.target), device=self.device)
-        from trainer.evaluate import reference_gait
+        from trainer.evaluation.gait import reference_gait
 
         if self.ds.foot_contact is None:
             raise ConfigError("reward.air_time with target = 0 takes the swing durations from the "
@@ -657,7 +632,7 @@ def rollout_stats(
         if skill not in names:
             raise MotionkitError(f"unknown skill {skill!r} (the policy's skills: {', '.join(names)})", checkpoint_path)
         env.restrict_skills([names.index(skill)])
-    obs, _ = env.reset()
+    env.reset()
     recorder = None
     if rrd is not None or png is not None:
         from trainer.record import RolloutRecorder
@@ -670,11 +645,15 @@ def rollout_stats(
     names = tr.ds.skill_names
     acc = {s: {"episodes": 0, "falls": 0, "running": 0, "lengths": [], "vx": [], "vx_target": [], "task": [],
                "style": []} for s in range(len(names))}
-    for _ in range(steps):
-        skill, target = env.command()
-        vt = target[:, 0]
-        a = ac.act_inference(obs) if deterministic else ac.distribution(obs).sample()
-        obs, _, _, dones, timeouts, info = env.step(a)
+    act = ac.act_inference if deterministic else (lambda obs: ac.distribution(obs).sample())
+    commands = []  # the command of each step, read before it
+
+    def command(t: int) -> None:
+        commands.append(env.command())
+
+    for st in policy_steps(env, act, steps, command=command):
+        skill, target = commands.pop()
+        vt, info = target[:, 0], st.info
         if recorder is not None:
             recorder.sample()
         task = tr.reward.task(info)

@@ -43,8 +43,9 @@ import torch
 from motionkit.errors import ConfigError, MotionkitError
 from motionkit.fileio import atomic_output
 from trainer.env import PhysicsError
-from trainer.evaluate import LoadedPolicy, _json_safe, load_eval_dataset, load_policy, make_env
-
+from trainer.evaluation.policy import LoadedPolicy, load_eval_dataset, load_policy, make_env
+from trainer.evaluation.rollout import policy_steps
+from trainer.evaluation.report import _json_safe
 OUTPUT_FILES = ("schedule.json", "schedule.png")
 
 
@@ -111,7 +112,7 @@ def run_schedule(policy: LoadedPolicy, segments: Sequence[Segment], duration_s: 
     dt = env.control_dt
     duration = duration_s if duration_s is not None else policy.cfg.env.episode_length_s
     T = int(round(duration / dt))
-    env.max_episode_steps = T + 1
+    env.set_episode_limit(T + 1)
     force = env.sim.bind("actuator_force")
     starts = np.array([int(round(s.time_s / dt)) for s in segments])  # first control step of each segment
     env.reset()
@@ -123,36 +124,39 @@ def run_schedule(policy: LoadedPolicy, segments: Sequence[Segment], duration_s: 
         recorder_out.append(recorder)
     rec: dict[str, list] = {k: [] for k in ("t", "skill", "target_vx", "target_vy", "vx", "vy", "contact_left",
                                             "contact_right", "sole_left", "sole_right", "torque_abs_sum")}
-    lay = env.layout
-    v0 = (lay.history - 1) * lay.value_frame + lay.policy_frame
     fell = None
-    tracked = -1  # MT: the skill whose clip env 0 tracks
-    for k in range(T):
-        seg = segments[int(np.searchsorted(starts, k, side="right")) - 1]
+    tracked = [-1]  # MT: the skill whose clip env 0 tracks
+
+    def segment(k: int) -> Segment:
+        return segments[int(np.searchsorted(starts, k, side="right")) - 1]
+
+    def command(k: int) -> None:
+        seg = segment(k)
         sid = policy.skill_names.index(seg.skill)
-        env.skill[0] = sid
-        env.target_vel[0] = (seg.vx, seg.vy)
-        if tracking and sid != tracked:
+        env.set_command([0], skill=[sid], velocity=[(seg.vx, seg.vy)])
+        if tracking and sid != tracked[0]:
             env.restart_tracking([0])
-            tracked = sid
-        obs, _ = env.observations()
+            tracked[0] = sid
         if recorder is not None:
             recorder.sample()  # the state the step starts from, with this step's command
-        try:
-            _, vobs, _, dones, _, _ = env.step(policy.actor_critic.act_inference(obs))
-        except PhysicsError as e:
-            raise MotionkitError(f"physics diverged during the schedule: {e}", policy.path) from None
-        if bool(dones[0]):
-            fell = (k + 1) * dt
-            break
-        feet = env.contact_flags()["feet"][0] > 0
-        sole = env.sole_heights()[0]
-        v = vobs[0].numpy()
-        for key, val in (("t", (k + 1) * dt), ("skill", sid), ("target_vx", seg.vx), ("target_vy", seg.vy),
-                         ("vx", float(v[v0])), ("vy", float(v[v0 + 1])), ("contact_left", bool(feet[0])),
-                         ("contact_right", bool(feet[1])), ("sole_left", float(sole[0])),
-                         ("sole_right", float(sole[1])), ("torque_abs_sum", float(np.abs(force[0]).sum()))):
-            rec[key].append(val)
+
+    try:
+        for st in policy_steps(env, policy.actor_critic.act_inference, T, command=command):
+            k, seg = st.t, segment(st.t)
+            if bool(st.dones[0]):
+                fell = (k + 1) * dt
+                break
+            feet = env.foot_contacts()[0]
+            sole = env.sole_heights()[0]
+            v = st.info["base_velocity"][0].numpy()
+            for key, val in (("t", (k + 1) * dt), ("skill", policy.skill_names.index(seg.skill)),
+                             ("target_vx", seg.vx), ("target_vy", seg.vy), ("vx", float(v[0])), ("vy", float(v[1])),
+                             ("contact_left", bool(feet[0])), ("contact_right", bool(feet[1])),
+                             ("sole_left", float(sole[0])), ("sole_right", float(sole[1])),
+                             ("torque_abs_sum", float(np.abs(force[0]).sum()))):
+                rec[key].append(val)
+    except PhysicsError as e:
+        raise MotionkitError(f"physics diverged during the schedule: {e}", policy.path) from None
     return {"format": "trainer.schedule", "version": 2, "checkpoint": str(policy.path), "robot": policy.robot.name,
             "segment_summary": segment_summary(rec, segments, dt, clearance=policy.robot.step_clearance),
             "step_clearance_m": policy.robot.step_clearance,
@@ -165,10 +169,9 @@ def run_schedule(policy: LoadedPolicy, segments: Sequence[Segment], duration_s: 
 def segment_summary(rec: dict[str, list], segments: Sequence[Segment], dt: float,
                     settle_s: float = 1.0, clearance: float | None = None) -> list[dict[str, Any]]:
     """Per segment: the commanded skill and speed, the mean forward velocity and the gait
-    (:data:`trainer.evaluate.GAIT_METRICS`) over its recorded steps after ``settle_s`` (the transition).
+    (:data:`trainer.evaluation.gait.GAIT_METRICS`) over its recorded steps after ``settle_s`` (the transition).
     With ``clearance`` and the recorded sole heights a step counts only after the sole lifted clear."""
-    from trainer.evaluate import episode_gait
-
+    from trainer.evaluation.gait import episode_gait
     t = np.asarray(rec["t"], dtype=float)
     contact = np.stack([np.asarray(rec["contact_left"], dtype=bool), np.asarray(rec["contact_right"], dtype=bool)],
                        axis=1) if len(t) else np.zeros((0, 2), dtype=bool)

@@ -56,8 +56,7 @@ def policy_only(ck: dict[str, Any], dataset_name: str) -> dict[str, Any]:
 def ship(run: str | Path, out: str | Path, *, dataset: str | Path | None = None, episodes: int = 6,
          schedule: str | Path | None = None, rollout_steps: int = 300, force: bool = False) -> Path:
     """Write the packaged run ``out`` from run directory (or checkpoint) ``run``; returns ``out``."""
-    from trainer.evaluate import checkpoint_file
-
+    from trainer.evaluation.policy import checkpoint_file
     src = checkpoint_file(run)
     if not src.is_file():
         raise MotionkitError("no checkpoint (a checkpoint file, or a run directory with latest.pt)", run)
@@ -93,8 +92,8 @@ def ship(run: str | Path, out: str | Path, *, dataset: str | Path | None = None,
         from trainer.plots import plot_runs
 
         plot_runs([run_dir], out / "curves.png", force=True)
-    from trainer.evaluate import evaluate, render_markdown, write_outputs
-
+    from trainer.evaluation.evaluate import evaluate
+    from trainer.evaluation.report import render_markdown, write_outputs
     res = evaluate([out], None, episodes=episodes)
     write_outputs(res, out / "eval", force=True)
     if schedule is not None:

@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 import torch
 
-from trainer.physics import DR_FIELDS, PhysicsError
+from trainer.backends.base import DR_FIELDS, PhysicsError
 
 try:
     import mujoco_warp as mjw
@@ -56,7 +56,7 @@ class WarpPhysics:
         model: the host model (as built by :func:`trainer.env.build_model`).
         num_envs: worlds.
         device: ``cpu``, ``cuda`` or ``cuda:N``.
-        randomized: make :data:`trainer.physics.DR_FIELDS` per-world.
+        randomized: make :data:`trainer.backends.DR_FIELDS` per-world.
         nconmax, njmax: contact and constraint capacity per world (default: twice Warp's estimate,
             at least 64 / 256); an overflow is a :class:`PhysicsError`.
     """
