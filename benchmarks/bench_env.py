@@ -45,7 +45,7 @@ from mujoco import rollout as mjrollout  # noqa: E402
 from motionkit.robot import RobotSpec  # noqa: E402
 from trainer.config import EnvConfig  # noqa: E402
 from trainer.env import LocomotionEnv, build_model  # noqa: E402
-from trainer.networks import ActorCritic, ActorCriticConfig  # noqa: E402
+from trainer.algorithms.networks import ActorCritic, ActorCriticConfig  # noqa: E402
 
 POLICIES = {"none": None, "small": (256, 256), "big": (1024, 1024, 512), "big-bf16": (1024, 1024, 512)}
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.amp import AMPConfig, AMPTrainer, Discriminator, ReplayBuffer, mismatched_conditions
-from trainer.normalizer import RunningMeanStd
+from trainer.algorithms.amp import AMPConfig, AMPTrainer, Discriminator, ReplayBuffer, mismatched_conditions
+from trainer.algorithms.normalizer import RunningMeanStd
 from trainer.rewards import RewardConfig, RewardTable, style_reward, task_reward
 
 torch.set_num_threads(1)

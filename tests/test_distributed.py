@@ -1,4 +1,4 @@
-"""Data-parallel training (trainer.distributed) on the CPU: 2 processes, gloo backend.
+"""Data-parallel training (trainer.algorithms.distributed) on the CPU: 2 processes, gloo backend.
 
 * the collectives against their single-process definitions (gradient mean,
   normaliser merge, advantage mean/std, scalar reduction, broadcast);
@@ -42,7 +42,7 @@ def _free_port() -> int:
 
 def _join(rank: int, port: int):
     """Join a 2-rank gloo group through the torchrun environment variables (what torchrun sets)."""
-    from trainer import distributed
+    from trainer.algorithms import distributed
 
     torch.set_num_threads(1)
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), WORLD_SIZE=str(WORLD), RANK=str(rank),
@@ -78,8 +78,8 @@ def _grads(net: torch.nn.Module, rank: int) -> list[torch.Tensor]:
 
 
 def _collectives_worker(rank: int, port: int, out: str) -> None:
-    from trainer import distributed
-    from trainer.normalizer import RunningMeanStd
+    from trainer.algorithms import distributed
+    from trainer.algorithms.normalizer import RunningMeanStd
 
     ctx = _join(rank, port)
     try:
@@ -106,7 +106,7 @@ def _collectives_worker(rank: int, port: int, out: str) -> None:
 
 
 def test_collectives_equal_their_single_process_definitions(tmp_path):
-    from trainer.normalizer import RunningMeanStd
+    from trainer.algorithms.normalizer import RunningMeanStd
 
     mp.spawn(_collectives_worker, args=(_free_port(), str(tmp_path)), nprocs=WORLD, join=True)
     r0, r1 = (torch.load(tmp_path / f"rank{r}.pt") for r in range(WORLD))
@@ -139,7 +139,7 @@ def test_collectives_equal_their_single_process_definitions(tmp_path):
 
 
 def _trainer_worker(rank: int, port: int, dataset: str, run: str, out: str) -> None:
-    from trainer import distributed
+    from trainer.algorithms import distributed
     from trainer.fit import Trainer
 
     ctx = _join(rank, port)

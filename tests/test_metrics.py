@@ -1,4 +1,4 @@
-"""trainer.metrics against hand-computed values on synthetic trajectories."""
+"""trainer.evaluation.metrics against hand-computed values on synthetic trajectories."""
 
 from __future__ import annotations
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.networks import ActorCritic, ActorCriticConfig
-from trainer.ppo import PPO, PPOConfig, PolicyStep, adapt_learning_rate, compute_gae, gaussian_kl
+from trainer.algorithms.networks import ActorCritic, ActorCriticConfig
+from trainer.algorithms.ppo import PPO, PPOConfig, PolicyStep, adapt_learning_rate, compute_gae, gaussian_kl
 
 torch.set_num_threads(1)
 

@@ -17,7 +17,7 @@ from motionkit.robot import RobotSpec  # noqa: E402
 from trainer.cli import main  # noqa: E402
 from trainer.config import resolve  # noqa: E402
 from trainer.fit import Trainer  # noqa: E402
-from trainer.record import scene_to_model_qpos  # noqa: E402
+from trainer.evaluation.record import scene_to_model_qpos  # noqa: E402
 from trainer.synthetic import synthetic_dataset  # noqa: E402
 
 torch.set_num_threads(1)

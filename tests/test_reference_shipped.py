@@ -44,7 +44,7 @@ def shipped_results(tmp: Path) -> dict:
     from trainer.evaluation.policy import load_policy
     from trainer.export import export_policy
     from trainer.fit import rollout_stats
-    from trainer.schedule import Segment, run_schedule
+    from trainer.evaluation.schedule import Segment, run_schedule
 
     torch.set_num_threads(1)
     out = {"eval": evaluate_checkpoint(MODEL, episodes=2, steps=60, dr=True, seed=3)}

@@ -1,4 +1,4 @@
-"""PNG pictures: rendered rollout frames (trainer.render, `trainer rollout --png`) and learning curves (`trainer plot`)."""
+"""PNG pictures: rendered rollout frames (trainer.evaluation.render, `trainer rollout --png`) and learning curves (`trainer plot`)."""
 
 from __future__ import annotations
 
@@ -16,8 +16,8 @@ from motionkit.errors import MotionkitError  # noqa: E402
 from motionkit.robot import RobotSpec  # noqa: E402
 from trainer.cli import main  # noqa: E402
 from trainer.env import build_model  # noqa: E402
-from trainer.plots import plot_runs, read_log  # noqa: E402
-from trainer.render import CameraSettings, render_frames  # noqa: E402
+from trainer.evaluation.plots import plot_runs, read_log  # noqa: E402
+from trainer.evaluation.render import CameraSettings, render_frames  # noqa: E402
 
 
 def _png_size(path: Path) -> tuple[int, int]:
@@ -129,7 +129,7 @@ def test_plot_bad_logs(tmp_path, capsys):
 
 
 def test_curve_smoothing_is_a_trailing_nan_skipping_mean():
-    from trainer.plots import _smooth
+    from trainer.evaluation.plots import _smooth
 
     y = np.array([1.0, np.nan, 3.0, 4.0, np.nan, np.nan, np.nan, 8.0])
     np.testing.assert_allclose(_smooth(y, 3), [1.0, 1.0, 2.0, 3.5, 3.5, 4.0, np.nan, 8.0], equal_nan=True)

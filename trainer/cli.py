@@ -31,7 +31,7 @@ if TYPE_CHECKING:  # torch is imported by the commands that need it, not by `tra
     from rich.console import Console
 
     from trainer.config import TrainConfig
-    from trainer.distributed import DistContext
+    from trainer.algorithms.distributed import DistContext
 
 
 def _fmt(v: float, spec: str = ".3f") -> str:
@@ -46,7 +46,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
     """``trainer fit``: resolve the configuration, then train (as one rank when started by torchrun)."""
     from rich.console import Console
 
-    from trainer import checkpoint, distributed
+    from trainer import checkpoint
+    from trainer.algorithms import distributed
     from trainer.config import resolve
     from trainer.fit import resume_config
 
@@ -229,7 +230,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from trainer.plots import plot_runs
+    from trainer.evaluation.plots import plot_runs
 
     out = plot_runs(args.runs, args.out, labels=args.label, smooth=args.smooth, force=args.force)
     print(f"wrote {out}")

@@ -77,7 +77,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 def _cmd_schedule(args: argparse.Namespace) -> int:
     from trainer.evaluation.report import default_out_dir
-    from trainer.schedule import schedule_outputs
+    from trainer.evaluation.schedule import schedule_outputs
 
     if len(args.checkpoints) > 1:
         raise MotionkitError("--schedule runs one checkpoint")

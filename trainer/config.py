@@ -4,9 +4,9 @@ A configuration is one :class:`TrainConfig` made of sections::
 
     [env]           EnvConfig         environment: control, observations, episodes, commands, RSI
     [domain_rand]   DomainRandConfig  domain randomization (SPEC 6), off by default
-    [policy]        ActorCriticConfig trainer.networks (actor/critic sizes, init std)
-    [ppo]           PPOConfig         trainer.ppo
-    [amp]           AMPConfig         trainer.amp (discriminator)
+    [policy]        ActorCriticConfig trainer.algorithms.networks (actor/critic sizes, init std)
+    [ppo]           PPOConfig         trainer.algorithms.ppo
+    [amp]           AMPConfig         trainer.algorithms.amp (discriminator)
     [reward]        RewardConfig      trainer.rewards: one table per reward term (weight, kernel parameters)
     [train]         RunConfig         the loop: iterations, modes, logging, checkpoints
 
@@ -29,10 +29,10 @@ from pathlib import Path
 from typing import Any
 
 from motionkit.errors import ConfigError
-from trainer.amp import AMPConfig
-from trainer.networks import ActorCriticConfig
+from trainer.algorithms.amp import AMPConfig
+from trainer.algorithms.networks import ActorCriticConfig
 from trainer.config_legacy import reward_tables as legacy_reward_tables
-from trainer.ppo import PPOConfig
+from trainer.algorithms.ppo import PPOConfig
 from trainer.rewards.terms import RewardConfig
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"

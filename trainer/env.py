@@ -65,7 +65,7 @@ Reward (task only; the style reward is the trainer's): ``max(1 - ||v* - v||, 0)`
     with ``v`` the root xy velocity in the heading frame; with
     ``task_reward_requires_contact`` it is 0 while no foot touches the ground.
 
-Interface (see ``trainer/ppo.py``): :meth:`reset` -> ``(obs, value_obs)``;
+Interface (see ``trainer/algorithms/ppo.py``): :meth:`reset` -> ``(obs, value_obs)``;
 :meth:`step` -> ``(obs, value_obs, task_reward, dones, timeouts, info)``;
 ``info`` has ``amp_obs`` (the window ending at the state the step reached,
 before resets), ``power`` (``sum |tau qdot|``, W: the PD servos' force in the
@@ -94,7 +94,7 @@ from motionkit.features import (
 )
 from motionkit.robot import RobotSpec
 from trainer.config import DomainRandConfig, EnvConfig
-from trainer.draws import TorchDraws
+from trainer.backends.draws import TorchDraws
 from trainer.backends import PhysicsError, make_physics
 from trainer.rewards.kernels import contact_force_error, mechanical_power, support_share, task_reward
 from trainer.rewards.terms import REGULARIZATION_TERMS, TRACKING_TERMS  # noqa: F401  (the measurements' names)

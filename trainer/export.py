@@ -47,7 +47,7 @@ from trainer.env import LocomotionEnv
 from trainer.evaluation.policy import LoadedPolicy, load_eval_dataset, load_policy, make_env
 from trainer.evaluation.report import default_out_dir
 from trainer.evaluation.summary import reference_clips
-from trainer.normalizer import RunningMeanStd
+from trainer.algorithms.normalizer import RunningMeanStd
 
 EXPORT_FORMAT = "trainer.policy_export"
 EXPORT_VERSION = 1

@@ -58,15 +58,16 @@ from motionkit.errors import ConfigError, MotionkitError, SchemaError
 from motionkit.fileio import atomic_output
 from motionkit.features import FeatureSpec
 from motionkit.robot import RobotSpec
-from trainer import checkpoint, distributed
-from trainer.amp import AMPTrainer
+from trainer import checkpoint
+from trainer.algorithms import distributed
+from trainer.algorithms.amp import AMPTrainer
 from trainer.config import TrainConfig
 from trainer.data import load_dataset
-from trainer.distributed import DistContext
+from trainer.algorithms.distributed import DistContext
 from trainer.env import LocomotionEnv, PhysicsError
 from trainer.evaluation.rollout import policy_steps
-from trainer.networks import ActorCritic
-from trainer.ppo import PPO, PolicyStep
+from trainer.algorithms.networks import ActorCritic
+from trainer.algorithms.ppo import PPO, PolicyStep
 from trainer.rewards import RewardTable
 
 # keys that may differ between a run and its --resume
@@ -108,7 +109,7 @@ class Trainer:
 
     ``out_dir=None`` runs in memory (no logs, no checkpoints).
 
-    ``parallel`` (from :func:`trainer.distributed.init`) makes this process one
+    ``parallel`` (from :func:`trainer.algorithms.distributed.init`) makes this process one
     rank of a data-parallel job: it runs its own ``env.num_envs`` environments
     on ``parallel.device`` with seeds ``train.seed + SEED_STRIDE * rank``, and
     PPO and the discriminator average their gradients (and merge their
@@ -615,7 +616,7 @@ def rollout_stats(
     ``vx``/``vx_target`` (mean heading-frame forward velocity and target over all
     steps of envs alive), ``task_reward``, ``style_reward`` (per step).
     With ``rrd`` the first environment's trajectory (``steps + 1`` frames, the
-    reset state first) is written there as a rerun recording (:mod:`trainer.record`).
+    reset state first) is written there as a rerun recording (:mod:`trainer.evaluation.record`).
     """
     ck = checkpoint.load(checkpoint_path)
     cfg = TrainConfig.from_dict(ck["config"], "checkpoint")
@@ -635,7 +636,7 @@ def rollout_stats(
     env.reset()
     recorder = None
     if rrd is not None or png is not None:
-        from trainer.record import RolloutRecorder
+        from trainer.evaluation.record import RolloutRecorder
 
         for out in (rrd, png):
             if out is not None and Path(out).exists() and not force:

@@ -89,7 +89,7 @@ def ship(run: str | Path, out: str | Path, *, dataset: str | Path | None = None,
     # learning curves, metrics, a rollout
     log = run_dir / "log.jsonl"
     if log.is_file():
-        from trainer.plots import plot_runs
+        from trainer.evaluation.plots import plot_runs
 
         plot_runs([run_dir], out / "curves.png", force=True)
     from trainer.evaluation.evaluate import evaluate
@@ -97,7 +97,7 @@ def ship(run: str | Path, out: str | Path, *, dataset: str | Path | None = None,
     res = evaluate([out], None, episodes=episodes)
     write_outputs(res, out / "eval", force=True)
     if schedule is not None:
-        from trainer.schedule import schedule_outputs
+        from trainer.evaluation.schedule import schedule_outputs
 
         schedule_outputs(out, schedule, out / "eval", force=True)
     from trainer.cli import main as trainer_main

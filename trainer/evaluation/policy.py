@@ -14,7 +14,7 @@ from trainer import checkpoint
 from trainer.config import TrainConfig
 from trainer.data import load_dataset
 from trainer.env import LocomotionEnv
-from trainer.networks import ActorCritic
+from trainer.algorithms.networks import ActorCritic
 
 
 @dataclass

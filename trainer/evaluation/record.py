@@ -90,8 +90,8 @@ class RolloutRecorder:
 
     def write_png(self, path: str | Path, *, every: int = 10, cols: int = 6, title: str = "",
                   force: bool = False) -> Path:
-        """Contact sheet of the recording (:func:`trainer.render.write_contact_sheet`): frames, stance, velocity."""
-        from trainer.render import write_contact_sheet
+        """Contact sheet of the recording (:func:`trainer.evaluation.render.write_contact_sheet`): frames, stance, velocity."""
+        from trainer.evaluation.render import write_contact_sheet
 
         if not self.qpos:
             raise ValueError("nothing recorded")

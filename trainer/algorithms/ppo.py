@@ -39,7 +39,7 @@ loss and minus an entropy bonus, with gradient-norm clipping. With
 rollout policy and the current one on each mini-batch (the rsl_rl rule, see
 :func:`adapt_learning_rate`); the paper starts it at 1e-5.
 
-Data-parallel (a :class:`trainer.distributed.DistContext` with several ranks,
+Data-parallel (a :class:`trainer.algorithms.distributed.DistContext` with several ranks,
 each with its own environments): gradients are averaged over the ranks before
 clipping and stepping, the KL is averaged before it adapts the learning rate,
 rollout-wide advantage normalisation uses the mean/std of all ranks, and the
@@ -55,9 +55,9 @@ from typing import Iterator, NamedTuple
 import torch
 from torch import nn
 
-from trainer import distributed
-from trainer.distributed import DistContext
-from trainer.networks import ActorCritic
+from trainer.algorithms import distributed
+from trainer.algorithms.distributed import DistContext
+from trainer.algorithms.networks import ActorCritic
 
 
 @dataclass

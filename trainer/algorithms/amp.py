@@ -28,7 +28,7 @@ The style reward of a policy sample is :func:`trainer.rewards.style_reward` of D
 Policy samples for the discriminator come from a :class:`ReplayBuffer` of recent
 rollouts.
 
-Data-parallel (a :class:`trainer.distributed.DistContext` with several ranks):
+Data-parallel (a :class:`trainer.algorithms.distributed.DistContext` with several ranks):
 each rank draws its own reference and replayed policy batch and keeps its own
 replay buffer; the feature normaliser merges all ranks' batches and the
 gradient is averaged over the ranks before clipping and the step, so the
@@ -42,10 +42,10 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from trainer import distributed
-from trainer.distributed import DistContext
-from trainer.networks import PAPER_HIDDEN, mlp, mlp_output_dim
-from trainer.normalizer import RunningMeanStd
+from trainer.algorithms import distributed
+from trainer.algorithms.distributed import DistContext
+from trainer.algorithms.networks import PAPER_HIDDEN, mlp, mlp_output_dim
+from trainer.algorithms.normalizer import RunningMeanStd
 from trainer.rewards import style_reward
 
 

@@ -43,7 +43,7 @@ import torch
 import torch.distributed as dist
 
 from motionkit.errors import ConfigError
-from trainer.normalizer import RunningMeanStd
+from trainer.algorithms.normalizer import RunningMeanStd
 
 # rank r draws its random numbers from seed + SEED_STRIDE * r (and the fixed offsets the trainer adds to
 # that base for its separate streams), so no two ranks share a stream; rank 0 keeps the single-process seeds

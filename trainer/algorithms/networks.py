@@ -15,8 +15,8 @@ import torch
 from torch import nn
 from torch.distributions import Normal
 
-from trainer.distributed import DistContext, update_normalizer
-from trainer.normalizer import RunningMeanStd
+from trainer.algorithms.distributed import DistContext, update_normalizer
+from trainer.algorithms.normalizer import RunningMeanStd
 
 PAPER_HIDDEN: tuple[int, ...] = (1024, 1024, 512)
 
@@ -161,7 +161,7 @@ class ActorCritic(nn.Module):
         """Merge observations into the running statistics (no-op without normalisation).
 
         With a data-parallel ``parallel`` context every rank's batch is merged, so all
-        ranks keep the same statistics (:func:`trainer.distributed.update_normalizer`).
+        ranks keep the same statistics (:func:`trainer.algorithms.distributed.update_normalizer`).
         """
         if isinstance(self.obs_normalizer, RunningMeanStd):
             update_normalizer(self.obs_normalizer, obs, parallel)

@@ -99,7 +99,7 @@ def run_schedule(policy: LoadedPolicy, segments: Sequence[Segment], duration_s: 
                  dataset: str | Path | None = None) -> dict[str, Any]:
     """One episode following ``segments``; the recorded series (see the module docstring).
 
-    ``recorder_out``: a list that receives a :class:`trainer.record.RolloutRecorder` of the episode.
+    ``recorder_out``: a list that receives a :class:`trainer.evaluation.record.RolloutRecorder` of the episode.
     ``dataset``: the packed dataset of an MT policy's reference clips (default: the checkpoint's)."""
     bad = [s.skill for s in segments if policy.skill_names.index(s.skill) not in policy.trained_skills]
     if bad:
@@ -118,7 +118,7 @@ def run_schedule(policy: LoadedPolicy, segments: Sequence[Segment], duration_s: 
     env.reset()
     recorder = None
     if recorder_out is not None:
-        from trainer.record import RolloutRecorder
+        from trainer.evaluation.record import RolloutRecorder
 
         recorder = RolloutRecorder(env, 0)
         recorder_out.append(recorder)
