@@ -12,7 +12,7 @@ from motionkit.paths import PROJECT_ROOT
 from trainer.evaluation.policy import load_policy
 from trainer.export import check_onnx, export_policy
 from trainer.evaluation.schedule import Segment, run_schedule
-from trainer.ship import sha256_file
+from trainer.export.ship import sha256_file
 
 MODEL = PROJECT_ROOT / "models" / "bhl"
 

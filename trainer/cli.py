@@ -302,7 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_ship(args: argparse.Namespace) -> int:
-    from trainer.ship import ship
+    from trainer.export.ship import ship
 
     out = ship(args.run, args.out, dataset=args.dataset, episodes=args.episodes, schedule=args.schedule,
                force=args.force)
