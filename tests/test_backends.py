@@ -87,3 +87,52 @@ def test_warp_matches_mujoco(robot: str) -> None:
     np.testing.assert_allclose(w.amp_observation().numpy(), c.amp_observation(), atol=1e-4)
     for k, v in c.termination_terms().items():
         assert np.array_equal(w.termination_terms()[k].numpy(), v), k
+
+
+@pytest.mark.slow
+def test_motion_tracking_on_warp_matches_mujoco(tmp_path) -> None:
+    """MT (trainer.env.tracking, written against the array API) runs on the Warp backend: from the same state,
+    tracked frame and anchor, the tracking errors, the reference block of the observation and the tracked
+    frames agree with the C backend's step by step."""
+    from motionkit.dataset import AmpLoader
+    from trainer.synthetic import synthetic_dataset
+
+    ds = synthetic_dataset("bhl", tmp_path / "bhl.h5")
+    cfg = EnvConfig(rsi_prob=0.0, threads=1, reference_tracking=True)
+    kw = dict(num_skills=ds.num_skills, features=ds.layout.names, amp_history=ds.history, seed=0)
+    c = LocomotionEnv("bhl", cfg, N, reference=AmpLoader(ds, seed=0), **kw)
+    w = LocomotionEnv("bhl", cfg, N, reference=AmpLoader(ds, seed=0), backend="warp", device="cpu", **kw)
+    c.reset()
+    w.reset()
+    c.set_state(range(N), c._qpos.copy(), c._qvel.copy())
+    w.set_state(range(N), c._qpos.copy(), c._qvel.copy())
+    skill, target = c.command()
+    w.set_command(slice(None), skill=skill, velocity=target)
+    w.tracking.frame[:] = torch.as_tensor(c.tracking.frame)
+    w.tracking.anchor[:] = torch.as_tensor(c.tracking.anchor, dtype=torch.float32)
+    A = c.num_actions
+    np.testing.assert_allclose(w.observations()[0].numpy()[:, -A:], c.observations()[0].numpy()[:, -A:], atol=1e-5)
+    rng = np.random.default_rng(2)
+    phase = rng.uniform(0, 2 * np.pi, (N, A))
+    for k in range(40):
+        a = 0.1 * np.sin(2 * np.pi * k * c.control_dt + phase)
+        out_c, out_w = c.step(a), w.step(torch.as_tensor(a, dtype=torch.float32))
+        if bool(out_c[3].any()) or bool(out_w[3].any()):  # resets draw different random numbers: stop
+            break
+        assert np.array_equal(w.tracking.frame.numpy(), c.tracking.frame), f"tracked frames differ at step {k + 1}"
+        np.testing.assert_allclose(w.tracking.anchor.numpy(), c.tracking.anchor, atol=1e-5)
+        np.testing.assert_allclose(out_w[0].numpy()[:, -A:], out_c[0].numpy()[:, -A:], atol=1e-5)
+        for term, e in out_c[5]["tracking"].items():
+            if term == "contact_force":  # MuJoCo Warp's contact sensors report no forces (refused by the config)
+                continue
+            np.testing.assert_allclose(out_w[5]["tracking"][term].numpy(), e.numpy(), rtol=2e-2, atol=2e-3,
+                                       err_msg=f"{term} at step {k + 1}")
+    assert k >= 10, "the robots fell too early for a comparison"
+    from motionkit.errors import ConfigError
+    from trainer.config import resolve
+
+    resolve("mt", "bhl", ["env.backend=warp", "reward.tracking.contact_force.weight=0"])
+    with pytest.raises(ConfigError, match="contact_force"):
+        resolve("mt", "bhl", ["env.backend=warp"])
+    w.restart_tracking([0, 1])  # the host clip tables index the device tables
+    assert w.tracking.frame.device.type == "cpu" and int(w.tracking.frame[0]) in set(c.tracking.clip_offsets.tolist())

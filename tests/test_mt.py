@@ -35,7 +35,7 @@ def test_reference_phase_obs_and_errors(tmp_path):
     assert env.obs_dim == plain.obs_dim + A and env.value_obs_dim == plain.value_obs_dim + A
     env.reset()
     env.reset_to([0, 1, 2, 3], rsi=True)
-    f = env.ref_frame.copy()
+    f = env.tracking.frame.copy()
     assert (f == env.reference_frame).all()
     # at a reference state the tracking errors of joints, orientation and angular velocity are zero
     a = env.root_qpos
@@ -45,14 +45,14 @@ def test_reference_phase_obs_and_errors(tmp_path):
         assert np.allclose(err[k], 0.0, atol=1e-8), (k, err[k])
     # the observation ends with the next frame's reference joints (minus nominal)
     obs, _ = env.observations()
-    nxt = env._ref_next(f)
-    assert np.allclose(obs[:, -A:].numpy(), env._ref_q[nxt] - env.q_nominal, atol=1e-5)
+    nxt = env.tracking.next_frame(f)
+    assert np.allclose(obs[:, -A:].numpy(), env.tracking.q[nxt] - env.q_nominal, atol=1e-5)
     # one step advances the phase by one frame (looping inside the clip)
     _, _, _, dones, _, info = env.step(torch.zeros(4, A))
     alive = ~dones.numpy()
-    assert (env.ref_frame[alive] == nxt[alive]).all()
-    st = env._clip_start[f]
-    assert ((nxt - st) == (f - st + 1) % env._clip_len[f]).all()
+    assert (env.tracking.frame[alive] == nxt[alive]).all()
+    st = env.tracking.clip_start[f]
+    assert ((nxt - st) == (f - st + 1) % env.tracking.clip_len[f]).all()
     assert set(info["tracking"]) == set(TRACKING_TERMS)
     # the reward: sum_k w_k exp(-rho_k e_k)
     e = {k: torch.full((2,), 0.5) for k in TRACKING_TERMS}

@@ -95,11 +95,11 @@ def test_position_reference_continues_across_the_loop(tmp_path):
     env.skill[:] = [0, 1]
     env.restart_tracking([0, 1])
     speed = np.array([0.6, 1.0])  # synthetic clips: root x = speed * t, no yaw
-    yaw = env._ref_anchor[:, 2]
+    yaw = env.tracking.anchor[:, 2]
     P = []
     for _ in range(45):  # more than two loops of 20 frames
         P.append(env.reference_position())
-        env._advance_tracking()
+        env.tracking.advance()
     step = np.diff(np.array(P), axis=0)  # (44, 2 envs, 2)
     want = speed[:, None] / FPS * np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
     assert np.allclose(step, want[None], atol=1e-9)
@@ -113,11 +113,11 @@ def test_cut_cycle_loop_map_adds_the_recorded_displacement(tmp_path):
     env.reset()
     env.skill[:] = 0
     env.restart_tracking([0])
-    p0, th0 = env.reference_position()[0].copy(), float(env._ref_anchor[0, 2])
+    p0, th0 = env.reference_position()[0].copy(), float(env.tracking.anchor[0, 2])
     for loops in (1, 2):
         for _ in range(20):
-            env._advance_tracking()
-        assert env.ref_frame[0] == 0
+            env.tracking.advance()
+        assert env.tracking.frame[0] == 0
         c, s = math.cos(th0), math.sin(th0)
         first = p0 + np.array([c * 1.0 - s * 0.5, s * 1.0 + c * 0.5])
         if loops == 1:
@@ -126,7 +126,7 @@ def test_cut_cycle_loop_map_adds_the_recorded_displacement(tmp_path):
             c2, s2 = math.cos(th0 + math.pi / 2), math.sin(th0 + math.pi / 2)
             assert np.allclose(env.reference_position()[0], first + [c2 * 1.0 - s2 * 0.5, s2 * 1.0 + c2 * 0.5],
                                atol=1e-9)
-        assert math.isclose(env._ref_anchor[0, 2], th0 + loops * math.pi / 2, abs_tol=1e-12)
+        assert math.isclose(env.tracking.anchor[0, 2], th0 + loops * math.pi / 2, abs_tol=1e-12)
 
 
 def test_foot_forces_carry_the_robot_weight(tmp_path):
@@ -140,7 +140,7 @@ def test_foot_forces_carry_the_robot_weight(tmp_path):
         assert not bool(dones[0])
     f = env.foot_forces()[0]
     assert abs(f.sum() - 1.0) < 0.05 and f.min() > 0.3, f
-    share = env._ref_support[env.ref_frame[0]]
+    share = env.tracking.support[env.tracking.frame[0]]
     assert np.isclose(float(info["tracking"]["contact_force"][0]), ((f - share) ** 2).sum(), atol=1e-5)
 
 
@@ -305,7 +305,7 @@ def test_mt_fit_eval_schedule_export(cut_dataset, tmp_path, capsys):
     # the runner's rule: reference_joint_pos = clip.joint_pos[(k + 1) mod frames] - nominal, k frames since start
     names = [c["name"] for c in ref["clips"]]
     for i in range(2):
-        f = int(env.ref_frame[i])
+        f = int(env.tracking.frame[i])
         c = names.index(ds.clip_names[int(ds.frame_clip[f])])
         k = int(ds.frame_index[f])
         q = np.array(ref["clips"][c]["joint_pos"])[(k + 1) % ref["clips"][c]["frames"]]

@@ -346,6 +346,9 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError(f"train.rollout_dtype must be float32 or bfloat16, not '{t.rollout_dtype}'")
     if cfg.reward.uses_tracking and not e.reference_tracking:
         raise ConfigError("reward.tracking terms (the MT baseline) need env.reference_tracking = true")
+    if e.backend == "warp" and cfg.reward.tracking.contact_force.weight:
+        raise ConfigError("reward.tracking.contact_force needs the feet's contact forces, which MuJoCo Warp's contact "
+                          "sensors do not report (zeros in mujoco-warp 4.0.0): set its weight to 0 on the warp backend")
     for key, v in _leaves("reward", _section_dict(cfg.reward)):
         if isinstance(v, float) and not (math.isfinite(v) and v >= 0):
             raise ConfigError(f"{key} must be a finite number >= 0 (the energy weight is that of a penalty), "

@@ -38,6 +38,10 @@ class TorchDraws:
         """Integers in [low, high) of shape ``(size,)``."""
         return torch.randint(int(low), int(high), (int(size),), generator=self.generator, device=self.device)
 
+    def choice(self, a: Any) -> Any:
+        """One element of the host sequence ``a``, uniformly."""
+        return a[int(self.integers(0, len(a), 1)[0])]
+
     @property
     def bit_generator(self) -> "TorchDraws":
         return self

@@ -1,80 +1,4 @@
-"""Vectorised MuJoCo locomotion environment for PPO + AMP (Piseno et al., III-A, IV-C).
-
-One code path for every robot: everything robot-specific comes from the
-robot's ``robot.toml`` (:class:`motionkit.robot.RobotSpec`) and, for trainer
-settings, from ``trainer/configs/<robot>.toml``.
-
-Simulation
-    N simulations of ``robots/<name>/scene.xml`` in one persistent
-    :class:`mujoco.batch.Batch` (one MjData per simulation, stepped on
-    ``threads`` C threads; the Python side never loops over environments). A
-    control step (30 Hz) is ``substeps`` physics steps of ``timestep`` (both
-    from robot.toml ``[sim]``), run in one C call that also leaves positions,
-    velocities and sensors current at the new state (``mjSTAGE_VEL``).
-
-PD control in C
-    Every actuator is made a position servo with the robot.toml gains: gain
-    ``kp``, bias ``(0, -kp, -kd)``, gear 1, so ``ctrl`` is the joint target and
-    ``tau = kp (ctrl - q) - kd qdot`` is evaluated by MuJoCo in every substep.
-    A model whose actuators are motors (bias none) is converted the same way;
-    its torque limit (``ctrlrange * gear`` of the motor, if limited) becomes the
-    servo's ``forcerange`` and its ``ctrlrange`` becomes the joint range. A
-    position actuator keeps its force range; a gear g != 1 is folded in
-    (ctrlrange / g, forcerange * g).
-
-Actions
-    ``a`` (N, A), actuator order. ``target_raw = q_nominal + action_scale *
-    clip(a, +-action_clip)``; the PD target is low-pass filtered once per
-    control step, ``target = alpha * target_raw + (1 - alpha) * target`` and
-    clamped to the actuator's ctrlrange by MuJoCo. With domain randomization the
-    target reaches the servos ``action_delay`` later (per-episode delay in whole
-    physics steps; the control step is then stepped substep by substep).
-
-Observations (all frames oldest first, the current step last)
-    policy frame  ``[orientation, q - q_nominal, qdot, a_prev]``: orientation is
-                  the root quaternion wxyz with the heading (yaw) removed
-                  (``quat_heading``, w >= 0; 4 values), the world quaternion
-                  (``quat_world``) or the gravity direction in the root frame
-                  (``gravity``, 3 values); q, qdot of the actuated joints in
-                  actuator order; ``a_prev`` the clipped raw action of the
-                  previous step (0 after a reset). Sensor noise (DR) is added
-                  here.
-    value frame   the policy frame without noise, plus the root linear
-                  velocity in the heading frame (3) and the root angular velocity
-                  in the root body frame (3).
-    policy obs    ``[frame(t-H+1), ..., frame(t), v*_x, v*_y, one_hot(skill)]``
-    value obs     ``[vframe(t-H+1), ..., vframe(t), v*_x, v*_y, one_hot(skill)]``
-                  (H = ``obs_history`` = 10; the one-hot is absent when the policy is
-                  not skill-conditioned, ``skill_obs=False``). After a reset the
-                  history is the first frame repeated.
-    AMP obs       ``amp_observation(f(t-2..t), skill, num_skills)`` from
-                  :mod:`motionkit.features` (the packed dataset's window layout,
-                  features named by the dataset). After an RSI reset the history
-                  is the reference frames' features, else the first frame repeated.
-
-Episodes
-    ``episode_length_s`` (20 s = 600 steps); terminated when the root is below
-    ``[termination] min_root_height``, tilted more than ``max_tilt_deg``, or a
-    body not in ``ground_contact_allowed`` touches a world geom (contact sensors
-    added to the model). Resets draw a skill uniformly, a target velocity
-    ``v*`` uniformly, and start from a reference state of that skill with
-    probability ``rsi_prob`` (root moved to the origin, heading random) or from
-    the nominal pose.
-
-Reward (task only; the style reward is the trainer's): ``max(1 - ||v* - v||, 0)``
-    with ``v`` the root xy velocity in the heading frame; with
-    ``task_reward_requires_contact`` it is 0 while no foot touches the ground.
-
-Interface (see ``trainer/algorithms/ppo.py``): :meth:`reset` -> ``(obs, value_obs)``;
-:meth:`step` -> ``(obs, value_obs, task_reward, dones, timeouts, info)``;
-``info`` has ``amp_obs`` (the window ending at the state the step reached,
-before resets), ``power`` (``sum |tau qdot|``, W: the PD servos' force in the
-last substep times the joint velocity reached), ``terminated``, ``task_reward``, ``feet_contact``, ``skill``,
-``episode_length`` / ``episode_return`` / ``episode_skill`` / ``episode_timeout``
-of the episodes that ended, and ``terminal_value_obs`` (value observation of
-the reached state, before resets) when some environment timed out (the only
-case PPO uses it; ``always_terminal_value_obs = True`` makes it unconditional).
-"""
+"""The locomotion environment: N robots stepped in one batch (see :mod:`trainer.env` for the whole contract)."""
 
 from __future__ import annotations
 
@@ -87,113 +11,20 @@ import numpy as np
 import torch
 
 from motionkit import array_ops as X
-from motionkit import rotations as R
 from motionkit.errors import ConfigError
 from motionkit.features import (
     FeatureSpec, FeatureState, PAPER_FEATURES, amp_observation, compute_features, state_from_arrays,
 )
 from motionkit.robot import RobotSpec
-from trainer.config import DomainRandConfig, EnvConfig
-from trainer.backends.draws import TorchDraws
 from trainer.backends import PhysicsError, make_physics
-from trainer.rewards.kernels import contact_force_error, mechanical_power, support_share, task_reward
-from trainer.rewards.terms import REGULARIZATION_TERMS, TRACKING_TERMS  # noqa: F401  (the measurements' names)
-
-
-# --------------------------------------------------------------------------- model
-
-
-def build_model(robot: RobotSpec, fixed_base: bool = False) -> tuple[mujoco.MjModel, dict[str, Any]]:
-    """The robot's scene with PD servos from robot.toml and ground contact sensors.
-
-    ``fixed_base`` removes the root's free joint (the root body stays where the MJCF puts it, welded to
-    the world) and the scene's keyframes: the servo-joint dynamics alone, for checks such as
-    tests/test_physics_stability.py.
-
-    Returns ``(model, info)``; ``info`` has the sensor addresses
-    (``contact_all``, ``contact_allowed``, ``contact_feet``: contact counts; ``contact_force_feet``: net
-    contact force of each foot, 3 values, world frame, the sign of the force on the world) and ``converted``
-    (names of actuators that were motors).
-    """
-    spec = mujoco.MjSpec.from_file(str(robot.scene_file))
-    spec.option.timestep = robot.timestep
-    spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{robot.integrator.upper()}")
-    if fixed_base:
-        free = [j for j in spec.body(robot.root_body).joints if j.type == mujoco.mjtJoint.mjJNT_FREE]
-        for j in free:
-            spec.delete(j)
-        for k in list(spec.keys):
-            spec.delete(k)
-    world = "world"
-    allowed = list(robot.termination.get("ground_contact_allowed", []))
-    feet = [robot.feet["left"].body, robot.feet["right"].body]
-
-    def contact_sensor(name: str, obj: str, subtree: bool, intprm: tuple[int, int, int] = (1, 0, 1)) -> None:
-        s = spec.add_sensor()
-        s.name = name
-        s.type = mujoco.mjtSensor.mjSENS_CONTACT
-        s.objtype = mujoco.mjtObj.mjOBJ_XBODY if subtree else mujoco.mjtObj.mjOBJ_BODY
-        s.objname = obj
-        s.reftype = mujoco.mjtObj.mjOBJ_BODY
-        s.refname = world
-        s.intprm = list(intprm)  # default: data = found, reduce = none, num = 1
-
-    contact_sensor("mk_contact_all", robot.root_body, True)
-    for b in allowed:
-        contact_sensor(f"mk_contact_allowed_{b}", b, False)
-    for side, b in zip(("left", "right"), feet):
-        contact_sensor(f"mk_contact_foot_{side}", b, False)
-    for side, b in zip(("left", "right"), feet):  # net contact force on each foot, world frame (MT contact term)
-        contact_sensor(f"mk_contact_force_{side}", b, False, (2, 3, 1))  # data = force, reduce = netforce, num = 1
-    model = spec.compile()
-
-    converted = []
-    for a in range(model.nu):
-        if model.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT:
-            raise ConfigError(f"actuator {model.actuator(a).name} does not drive a joint", robot.model_file)
-        jid = model.actuator_trnid[a, 0]
-        joint = model.joint(jid).name
-        kp, kd = robot.gain(robot.kp, joint), robot.gain(robot.kd, joint)
-        gear = float(model.actuator_gear[a, 0])
-        was_motor = int(model.actuator_biastype[a]) == int(mujoco.mjtBias.mjBIAS_NONE)
-        if was_motor:
-            converted.append(model.actuator(a).name)
-            if model.actuator_ctrllimited[a]:
-                lim = np.abs(model.actuator_ctrlrange[a] * gear)
-                model.actuator_forcerange[a] = (-lim.max(), lim.max())
-                model.actuator_forcelimited[a] = 1
-            if model.jnt_limited[jid]:
-                model.actuator_ctrlrange[a] = model.jnt_range[jid]
-                model.actuator_ctrllimited[a] = 1
-            else:
-                model.actuator_ctrllimited[a] = 0
-        elif gear != 1.0 and gear != 0.0:
-            model.actuator_ctrlrange[a] = np.sort(model.actuator_ctrlrange[a] / gear)
-            model.actuator_forcerange[a] = np.sort(model.actuator_forcerange[a] * abs(gear))
-        model.actuator_gear[a] = 0.0
-        model.actuator_gear[a, 0] = 1.0
-        model.actuator_gaintype[a] = int(mujoco.mjtGain.mjGAIN_FIXED)
-        model.actuator_gainprm[a] = 0.0
-        model.actuator_gainprm[a, 0] = kp
-        model.actuator_biastype[a] = int(mujoco.mjtBias.mjBIAS_AFFINE)
-        model.actuator_biasprm[a] = 0.0
-        model.actuator_biasprm[a, 1] = -kp
-        model.actuator_biasprm[a, 2] = -kd
-        model.actuator_dyntype[a] = int(mujoco.mjtDyn.mjDYN_NONE)
-    d = mujoco.MjData(model)
-    mujoco.mj_setConst(model, d)
-
-    def adr(name: str) -> int:
-        return int(model.sensor_adr[model.sensor(name).id])
-
-    info = {
-        "contact_all": adr("mk_contact_all"),
-        "contact_allowed": np.array([adr(f"mk_contact_allowed_{b}") for b in allowed], dtype=np.int64),
-        "contact_feet": np.array([adr(f"mk_contact_foot_{s}") for s in ("left", "right")], dtype=np.int64),
-        "contact_force_feet": np.array([adr(f"mk_contact_force_{s}") for s in ("left", "right")], dtype=np.int64),
-        "converted": converted,
-    }
-    return model, info
+from trainer.backends.adaptor import ArrayAdaptor
+from trainer.backends.draws import TorchDraws
+from trainer.config import DomainRandConfig, EnvConfig
+from trainer.env.domain_rand import DomainRandomizer
+from trainer.env.frames import from_heading, heading_cos_sin, heading_quat, to_heading
+from trainer.env.model import build_model
+from trainer.env.tracking import MotionTracker
+from trainer.rewards.kernels import mechanical_power, task_reward
 
 
 # --------------------------------------------------------------------------- helpers
@@ -202,18 +33,6 @@ def build_model(robot: RobotSpec, fixed_base: bool = False) -> tuple[mujoco.MjMo
 def default_features(robot: RobotSpec) -> tuple[str, ...]:
     """The paper's discriminator feature sets, without hands for a robot without [hands]."""
     return tuple(f for f in PAPER_FEATURES if f != "hands_pos_local" or robot.hands)
-
-
-def _heading_quat_inv(quat: Any) -> tuple[Any, Any, Any]:
-    """(yaw, cos yaw, sin yaw) of wxyz quaternions ``(N, 4)`` (numpy or torch)."""
-    xp = X.namespace(quat)
-    yaw = X.yaw_of_quat(quat)
-    return yaw, xp.cos(yaw), xp.sin(yaw)
-
-
-def _rotate_z(v: Any, c: Any, s: Any) -> Any:
-    """Rotate ``(N, 2|3)`` vectors by the yaw angle with cosine ``c``, sine ``s`` (world -> heading: pass -s)."""
-    return X.rotate_z(v, c, s)
 
 
 def _shift_in(hist: Any, new: Any) -> Any:
@@ -319,8 +138,6 @@ class LocomotionEnv:
             raise ValueError("skills must be ids in [0, num_skills)")
         self.skill_obs = bool(skill_obs)
         self.backend = backend
-        if backend == "warp" and self.cfg.reference_tracking:
-            raise ConfigError("env.reference_tracking (the MT baseline) runs on the mujoco backend only")
 
         rb = self.robot
         self.model, self._sensor = build_model(rb)
@@ -373,11 +190,12 @@ class LocomotionEnv:
                                          device=str(self.device), velocities=False,
                                          randomized=self.dr is not None)
         self.xp = xp = ph.xp
+        self.arrays = ArrayAdaptor(ph, self.device)  # every conversion between backend, torch and host arrays
         self._qpos, self._qvel, self._ctrl = ph.qpos, ph.qvel, ph.ctrl
         self._xpos = ph.xpos
         self._xquat = ph.xquat
         self._feet_bodies = [int(m.body(rb.feet[s].body).id) for s in ("left", "right")]
-        self._sole_points = [self._x(np.asarray(rb.feet[s].points, dtype=float)) for s in ("left", "right")]
+        self._sole_points = [self.arrays.asarray(np.asarray(rb.feet[s].points, dtype=float)) for s in ("left", "right")]
         self._sensordata = ph.sensordata
         self._force = ph.actuator_force
         if backend != "mujoco":
@@ -385,29 +203,17 @@ class LocomotionEnv:
             if self.reference is not None and getattr(self.reference, "backend", "numpy") != "torch":
                 self.reference = _device_loader(self.reference, ph.device)
         # model constants in the backend's namespace (the same arrays on the mujoco backend)
-        self.nominal_qpos, self.q_nominal = self._x(self.nominal_qpos), self._x(self.q_nominal)
-        self.ctrl_lo, self.ctrl_hi = self._x(self.ctrl_lo), self._x(self.ctrl_hi)
-        self.act_qpos, self.act_dof = self._x(self.act_qpos), self._x(self.act_dof)
-        self._skill_choices_x = self._x(self.skill_choices)
-        self._sensor = {k: (self._x(v) if isinstance(v, np.ndarray) else v) for k, v in self._sensor.items()}
+        self.nominal_qpos, self.q_nominal = self.arrays.asarray(self.nominal_qpos), self.arrays.asarray(self.q_nominal)
+        self.ctrl_lo, self.ctrl_hi = self.arrays.asarray(self.ctrl_lo), self.arrays.asarray(self.ctrl_hi)
+        self.act_qpos, self.act_dof = self.arrays.asarray(self.act_qpos), self.arrays.asarray(self.act_dof)
+        self._skill_choices_x = self.arrays.asarray(self.skill_choices)
+        self._sensor = {k: (self.arrays.asarray(v) if isinstance(v, np.ndarray) else v) for k, v in self._sensor.items()}
 
-        # domain randomization: per-simulation model fields
-        if self.dr is not None:
-            self._mass0 = self._x(m.body_mass.copy())
-            self._inertia0 = self._x(m.body_inertia.copy())
-            self._friction0 = self._x(m.geom_friction.copy())
-            self._frictionloss0 = self._x(m.dof_frictionloss.copy())
-            self._armature0 = self._x(m.dof_armature.copy())
-            self._robot_bodies_x = self._x(self._robot_bodies)
-            self._mass = ph.model_field("body_mass")
-            self._inertia = ph.model_field("body_inertia")
-            self._friction = ph.model_field("geom_friction")
-            self._frictionloss = ph.model_field("dof_frictionloss")
-            self._armature = ph.model_field("dof_armature")
-            dmax = self.dr.action_delay_s[1]
-            self._max_delay = int(math.floor(dmax / rb.timestep + 1e-9))
-        else:
-            self._max_delay = 0
+        # domain randomization: per-simulation model fields and draws
+        self.randomizer = None if self.dr is None else DomainRandomizer(
+            self.dr, m, ph, self.arrays.asarray, robot_bodies=self._robot_bodies, root_body=self.root_body,
+            timestep=rb.timestep, control_dt=self.control_dt)
+        self._max_delay = 0 if self.randomizer is None else self.randomizer.max_delay
         self._delay_depth = self._max_delay // self.substeps + 2
 
         # per-env state
@@ -432,13 +238,10 @@ class LocomotionEnv:
         self.termination_counts = xp.zeros(3, dtype=i64, device=dev)  # height, tilt, contact (cumulative)
         self._rows = xp.arange(N, device=dev)
         self.total_steps = 0
-        self.ref_frame = np.zeros(N, dtype=np.int64)  # MT: dataset frame the env tracks now
-        self._ref_anchor = np.zeros((N, 3))  # MT: (x, y, yaw) placing the tracked clip loop's frame in the world
         self.skill_speed = self._skill_speeds() if self.cfg.target_vx_mode == "reference" else None
         if self.skill_speed is not None:
-            self.skill_speed = self._x(self.skill_speed)
-        if self.cfg.reference_tracking:
-            self._init_tracking()
+            self.skill_speed = self.arrays.asarray(self.skill_speed)
+        self.tracking = self._motion_tracker() if self.cfg.reference_tracking else None  # MT
         # robot weight m g (N, nominal masses): normalises the energy term of the EC baseline
         self.robot_weight = float(m.body_mass[self._robot_bodies].sum() * np.linalg.norm(m.opt.gravity))
 
@@ -458,32 +261,17 @@ class LocomotionEnv:
     def _warn_count(self) -> np.ndarray:
         return self.physics.warn_count
 
-    def _x(self, a: Any, dtype: Any = None) -> Any:
-        """A host array as an array of the physics backend (itself on the mujoco backend)."""
-        xp = self.physics.xp
-        if xp is np:
-            return a if dtype is None else np.asarray(a, dtype=dtype)
-        a = np.asarray(a)
-        if dtype is None:
-            dtype = self.physics.dtype if np.issubdtype(a.dtype, np.floating) else None
-        return xp.asarray(a, dtype=dtype, device=self.physics.device)
-
-    @staticmethod
-    def _host(a: Any) -> np.ndarray:
-        """A backend array as a host numpy copy (episode statistics, logs)."""
-        return a.copy() if isinstance(a, np.ndarray) else a.detach().cpu().numpy()
-
     def _ids(self, mask: Any) -> Any:
         return self.xp.nonzero(mask)[0]
 
     def reset(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Reset every environment; ``(obs, value_obs)``."""
         self._reset_envs(self._rows)
-        return self._to_torch(self._policy_obs()), self._to_torch(self._value_obs())
+        return self.arrays.torch(self._policy_obs()), self.arrays.torch(self._value_obs())
 
     def observations(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Current ``(obs, value_obs)`` without stepping."""
-        return self._to_torch(self._policy_obs()), self._to_torch(self._value_obs())
+        return self.arrays.torch(self._policy_obs()), self.arrays.torch(self._value_obs())
 
     def amp_observation(self) -> Any:
         """Current discriminator windows ``(N, H*D + S)`` (float64 numpy; float32 torch on the warp backend)."""
@@ -492,17 +280,17 @@ class LocomotionEnv:
     # ------------------------------------------------------------------ commands, episode limit, readings
     def command(self) -> tuple[np.ndarray, np.ndarray]:
         """The commanded skill ids ``(N,)`` and target velocities ``(N, 2)`` (m/s, heading frame); host copies."""
-        return self._host(self.skill), self._host(self.target_vel)
+        return self.arrays.host(self.skill), self.arrays.host(self.target_vel)
 
     def set_command(self, ids: Any, skill: Any = None, velocity: Any = None) -> None:
         """Command envs ``ids`` (an index array, a list or a slice): skill ids and/or target velocities ``(2,)``
         or ``(len(ids), 2)``; takes effect in the next observation. An MT env keeps tracking its clip until
         :meth:`restart_tracking`."""
-        ids = ids if isinstance(ids, slice) else self._like(np.asarray(ids, dtype=np.int64))
+        ids = ids if isinstance(ids, slice) else self.arrays.like(np.asarray(ids, dtype=np.int64))
         if skill is not None:
-            self.skill[ids] = self._like(np.asarray(skill, dtype=np.int64))
+            self.skill[ids] = self.arrays.like(np.asarray(skill, dtype=np.int64))
         if velocity is not None:
-            self.target_vel[ids] = self._like(np.asarray(velocity, dtype=float), float)
+            self.target_vel[ids] = self.arrays.like(np.asarray(velocity, dtype=float), float)
 
     def restrict_skills(self, skills: Sequence[int]) -> None:
         """Draw only these skill ids at resets from now on."""
@@ -510,7 +298,7 @@ class LocomotionEnv:
         if len(choices) == 0 or choices.min() < 0 or choices.max() >= self.num_skills:
             raise ValueError("skills must be ids in [0, num_skills)")
         self.skill_choices = choices
-        self._skill_choices_x = self._x(choices)
+        self._skill_choices_x = self.arrays.asarray(choices)
 
     def set_episode_limit(self, steps: int) -> None:
         """Episodes time out after ``steps`` control steps (default: ``env.episode_length_s``)."""
@@ -521,30 +309,30 @@ class LocomotionEnv:
         (the numbers of the value observation; ``info["base_velocity"]`` is the same at a step's reached state)."""
         a, v = self.root_qpos, self.root_dof
         yaw = X.yaw_of_quat(X.normalize(self._qpos[:, a + 3:a + 7]))
-        return self._to_torch(_rotate_z(self._qvel[:, v:v + 3], self.xp.cos(yaw), -self.xp.sin(yaw)))
+        return self.arrays.torch(to_heading(self._qvel[:, v:v + 3], self.xp.cos(yaw), self.xp.sin(yaw)))
 
     def foot_contacts(self) -> np.ndarray:
         """``(N, 2)`` bool: whether the left and right foot touch the ground (host copy)."""
-        return self._host(self._sensordata[:, self._sensor["contact_feet"]] > 0)
+        return self.arrays.host(self._sensordata[:, self._sensor["contact_feet"]] > 0)
 
     def step(self, actions: torch.Tensor | np.ndarray):
         """One control step of every environment (see the module docstring)."""
         xp = self.xp
-        a = self._actions_in(actions)
+        a = self.arrays.actions(actions)
         if tuple(a.shape) != (self.num_envs, self.num_actions):
             raise ValueError(f"actions must be ({self.num_envs}, {self.num_actions}), got {tuple(a.shape)}")
         cfg = self.cfg
         a = xp.clip(a, -cfg.action_clip, cfg.action_clip)
         finite = xp.all(xp.isfinite(a), axis=1)
         if not bool(xp.all(finite)):
-            raise PhysicsError("non-finite actions", self._host(self._ids(~finite)))
+            raise PhysicsError("non-finite actions", self.arrays.host(self._ids(~finite)))
         raw_target = self.q_nominal + cfg.action_scale * a
         alpha = cfg.action_filter_alpha
         self.target = xp.clip(alpha * raw_target + (1.0 - alpha) * self.target, self.ctrl_lo, self.ctrl_hi)
         action_rate = ((a - self.prev_action) ** 2).sum(1)
         self.prev_action = a
 
-        if self.dr is not None:
+        if self.randomizer is not None:
             self._apply_pushes()
         self._simulate()
         self.episode_step += 1
@@ -559,7 +347,7 @@ class LocomotionEnv:
         quat = X.normalize(qpos[:, self.root_qpos + 3:self.root_qpos + 7])
         yaw = X.yaw_of_quat(quat)
         c, s = xp.cos(yaw), xp.sin(yaw)
-        v_heading = _rotate_z(qvel[:, self.root_dof:self.root_dof + 3], c, -s)  # base velocity, heading frame
+        v_heading = to_heading(qvel[:, self.root_dof:self.root_dof + 3], c, s)  # base velocity, heading frame
         v_local_xy = v_heading[:, :2]
         velocity_error = xp.linalg.vector_norm(self.target_vel - v_local_xy, axis=1)
         task = task_reward(velocity_error)
@@ -573,8 +361,8 @@ class LocomotionEnv:
         self.feet_air_time = xp.where(foot_down, xp.zeros_like(self.feet_air_time), self.feet_air_time)
         self._feet_down = foot_down
         tracking = None
-        if cfg.reference_tracking:
-            self._advance_tracking()
+        if self.tracking is not None:
+            self.tracking.advance()
             tracking = self.tracking_errors(quat, v_local_xy)
         terminated = self._terminated(quat)
         timeouts = (self.episode_step >= self.max_episode_steps) & ~terminated
@@ -586,35 +374,35 @@ class LocomotionEnv:
         _shift_in(self.val_hist, val)
         amp_obs = amp_observation(self.amp_hist, self.skill, self.num_skills)
         info: dict[str, Any] = {
-            "amp_obs": self._to_torch(amp_obs),
+            "amp_obs": self.arrays.torch(amp_obs),
             # sum |tau qdot| (W): actuator force of the last substep, joint velocity at the reached state
-            "power": self._to_torch(mechanical_power(self._force, qvel[:, self.act_dof])),
-            "terminated": self._tensor(terminated),
-            "task_reward": self._to_torch(task),
-            "velocity_error": self._tensor(velocity_error),  # ||v* - v|| in the backend's precision
-            "base_velocity": self._to_torch(v_heading),
-            "feet_contact": self._tensor(feet_contact),
-            "skill": self._tensor(self.skill, copy=True),
-            "regularization": {k: self._to_torch(v) for k, v in self.regularization_errors(action_rate).items()},
-            "air_time_at_touchdown": self._to_torch(air_at_touchdown),  # (N, 2) s; 0 without a touchdown
+            "power": self.arrays.torch(mechanical_power(self._force, qvel[:, self.act_dof])),
+            "terminated": self.arrays.tensor(terminated),
+            "task_reward": self.arrays.torch(task),
+            "velocity_error": self.arrays.tensor(velocity_error),  # ||v* - v|| in the backend's precision
+            "base_velocity": self.arrays.torch(v_heading),
+            "feet_contact": self.arrays.tensor(feet_contact),
+            "skill": self.arrays.tensor(self.skill, copy=True),
+            "regularization": {k: self.arrays.torch(v) for k, v in self.regularization_errors(action_rate).items()},
+            "air_time_at_touchdown": self.arrays.torch(air_at_touchdown),  # (N, 2) s; 0 without a touchdown
         }
         if tracking is not None:
-            info["tracking"] = {k: self._to_torch(v) for k, v in tracking.items()}
+            info["tracking"] = {k: self.arrays.torch(v) for k, v in tracking.items()}
         if timeouts.any():
-            info["terminal_value_obs"] = self._to_torch(self._value_obs())
+            info["terminal_value_obs"] = self.arrays.torch(self._value_obs())
         done_ids = self._ids(dones)
-        info["episode_length"] = self._host(self.episode_step[done_ids])
-        info["episode_return"] = self._host(self.episode_return[done_ids])
-        info["episode_skill"] = self._host(self.skill[done_ids])
-        info["episode_timeout"] = self._host(timeouts[done_ids])
+        info["episode_length"] = self.arrays.host(self.episode_step[done_ids])
+        info["episode_return"] = self.arrays.host(self.episode_return[done_ids])
+        info["episode_skill"] = self.arrays.host(self.skill[done_ids])
+        info["episode_timeout"] = self.arrays.host(timeouts[done_ids])
         if len(done_ids):
             self._reset_envs(done_ids)
         return (
-            self._to_torch(self._policy_obs()),
-            self._to_torch(self._value_obs()),
+            self.arrays.torch(self._policy_obs()),
+            self.arrays.torch(self._value_obs()),
             info["task_reward"],
-            self._tensor(dones),
-            self._tensor(timeouts),
+            self.arrays.tensor(dones),
+            self.arrays.tensor(timeouts),
             info,
         )
 
@@ -631,14 +419,6 @@ class LocomotionEnv:
             "torque": (self._force ** 2).sum(1),
             "nominal_pose": ((self._qpos[:, self.act_qpos] - self.q_nominal) ** 2).sum(1),
         }
-
-    def _actions_in(self, actions: torch.Tensor | np.ndarray) -> Any:
-        """Actions as a backend array: float64 numpy (mujoco) or a float32 tensor on the physics device (warp)."""
-        if self.xp is np:
-            if isinstance(actions, torch.Tensor):
-                return actions.detach().to("cpu", torch.float64).numpy()
-            return np.asarray(actions, dtype=np.float64)
-        return torch.as_tensor(actions).detach().to(self.physics.device, self.physics.dtype)
 
     # ------------------------------------------------------------------ simulation
     def _simulate(self) -> None:
@@ -719,19 +499,14 @@ class LocomotionEnv:
         qpos, qvel = self._qpos[ids], self._qvel[ids]
         q = qpos[:, self.act_qpos] - self.q_nominal
         qd = qvel[:, self.act_dof]
-        yaw_, c, s = yaw if yaw is not None else _heading_quat_inv(quat)
+        yaw_, c, s = yaw if yaw is not None else heading_cos_sin(quat)
         ori = self._orientation(quat, yaw_)
-        lin = _rotate_z(qvel[:, self.root_dof:self.root_dof + 3], c, -s)
+        lin = to_heading(qvel[:, self.root_dof:self.root_dof + 3], c, s)
         ang = qvel[:, self.root_dof + 3:self.root_dof + 6]  # free joint: root body frame
         xp = self.xp
         value = xp.concat([ori, q, qd, self.prev_action[ids], lin, ang], axis=1)
-        if noise and self.dr is not None:
-            n = q.shape[0]
-            d = self.dr
-            q = q + self.rng.uniform(-d.noise_joint_pos, d.noise_joint_pos, tuple(q.shape))
-            qd = qd + self.rng.uniform(-d.noise_joint_vel, d.noise_joint_vel, tuple(qd.shape))
-            ori = ori + self.rng.uniform(-d.noise_orientation, d.noise_orientation, (n, ori.shape[1]))
-            ori = X.normalize(ori)
+        if noise and self.randomizer is not None:
+            q, qd, ori = self.randomizer.noisy(q, qd, ori, self.rng)
         policy = xp.concat([ori, q, qd, self.prev_action[ids]], axis=1)
         return policy, value
 
@@ -745,8 +520,7 @@ class LocomotionEnv:
             down[:, 2] = -1.0
             return X.quat_rotate_inv(quat, down)
         else:
-            yaw = X.yaw_of_quat(quat) if yaw is None else yaw
-            q = X.quat_mul(X.yaw_quat(-yaw), quat)
+            return heading_quat(quat, yaw)
         return xp.where(q[:, :1] < 0, -q, q)
 
     def _tail(self) -> Any:
@@ -757,167 +531,52 @@ class LocomotionEnv:
             oh[self._rows, self.skill] = 1.0
             parts.append(oh)
         if self.cfg.reference_tracking:
-            parts.append(self._ref_q[self._ref_next(self.ref_frame)] - self.q_nominal)
+            parts.append(self.tracking.observation(self.q_nominal))
         return xp.concat(parts, axis=1)
 
     # ------------------------------------------------------------------ MT: phase-indexed reference
-    def _init_tracking(self) -> None:
-        """Reference tables of the MT baseline (per dataset frame) and the loop map of every clip.
-
-        Per frame: actuated joints, their velocities, yaw-free root orientation, root angular velocity, root xy
-        and yaw (the clip's own world frame), and the support share of each foot (:func:`support_share` of the
-        clip's foot contacts). Per clip: the SE(2) map ``x -> R(dyaw) x + c`` taking the clip's first frame to
-        the state after its last one, so that a looped clip's root trajectory continues where the last loop
-        ended: from the dataset's ``cycles`` record (a ``[cycles]`` pack: the exact pose of frame ``stop``) or,
-        for an uncut clip, the last frame moved on by one step of its root velocity and yaw rate.
-        """
+    def _motion_tracker(self) -> MotionTracker:
+        """The MT component (:mod:`trainer.env.tracking`) for the reference loader's dataset."""
         if self.reference is None:
             raise ConfigError("env.reference_tracking needs the dataset (a reference loader)")
         ds = self.reference.dataset
-        if getattr(ds, "foot_contact", None) is None:
-            raise ConfigError("the MT contact-force term needs the dataset's foot_contact (packed before it existed: "
-                              "pack the spec again)", ds.path)
         qpos, qvel = self._dataset_qpos(np.asarray(ds.qpos, dtype=float), np.asarray(ds.qvel, dtype=float))
-        self._ref_q, self._ref_qd = qpos[:, self.act_qpos], qvel[:, self.act_dof]
-        a, v = self.root_qpos, self.root_dof
-        quat = R.normalize(qpos[:, a + 3:a + 7])
-        self._ref_quat_h = self._orientation_heading(quat)
-        self._ref_ang = qvel[:, v + 3:v + 6]
-        self._ref_xy = qpos[:, a:a + 2].copy()
-        self._ref_yaw = R.yaw_of_quat(quat)
-        self._ref_support = support_share(np.asarray(ds.foot_contact, dtype=bool))
-        starts, frames = np.asarray(ds.clip_offsets, dtype=np.int64), np.asarray(ds.clip_frames, dtype=np.int64)
-        self._clip_start = np.repeat(starts, frames)  # per dataset frame: its clip's first frame and length
-        self._clip_len = np.repeat(frames, frames)
-        self._frame_clip = np.repeat(np.arange(len(starts)), frames)
-        self._clips_of_skill = [np.flatnonzero(np.asarray(ds.clip_skill) == k) for k in range(self.num_skills)]
-        self._clip_offsets, self._clip_frames = starts, frames
-        cuts = {c["clip"]: c for c in (ds.cycles or {}).get("clips", [])}
-        dt = 1.0 / float(ds.fps)
-
-        def wrap(angle: float) -> float:
-            return (angle + np.pi) % (2 * np.pi) - np.pi
-
-        loop = np.zeros((len(starts), 3))  # (c_x, c_y, dyaw) of x -> R(dyaw) x + c
-        for c, (st, n) in enumerate(zip(starts, frames)):
-            p0, y0, last = self._ref_xy[st], self._ref_yaw[st], st + n - 1
-            cut = cuts.get(str(ds.clip_names[c]))
-            if cut is not None:
-                dx, dy = cut["loop_displacement"]
-                pb = p0 + np.array([np.cos(y0) * dx - np.sin(y0) * dy, np.sin(y0) * dx + np.cos(y0) * dy])
-                dyaw = float(cut["loop_yaw"])
-            else:
-                pb = self._ref_xy[last] + dt * qvel[last, v:v + 2]
-                rate = wrap(self._ref_yaw[last] - self._ref_yaw[last - 1]) if n > 1 else 0.0
-                dyaw = float(wrap(self._ref_yaw[last] + rate - y0))
-            cs, sn = np.cos(dyaw), np.sin(dyaw)
-            loop[c] = (pb[0] - (cs * p0[0] - sn * p0[1]), pb[1] - (sn * p0[0] + cs * p0[1]), dyaw)
-        self._clip_loop = loop
         legs = set(self.robot.groups.get("legs", self.joints))
-        self._lower = np.array([j in legs for j in self.joints])
-
-    def _ref_next(self, frame: np.ndarray) -> np.ndarray:
-        """The next frame of each env's clip, looping at the clip's end."""
-        st = self._clip_start[frame]
-        return st + (frame - st + 1) % self._clip_len[frame]
-
-    def _anchor_tracking(self, ids: np.ndarray, qpos: np.ndarray) -> None:
-        """Align the tracked clip of envs ``ids`` to their state ``qpos`` (rows of ``ids``): the SE(2) map that
-        takes the reference frame's root xy and yaw onto the env's root xy and yaw."""
-        f = self.ref_frame[ids]
-        a = self.root_qpos
-        th = R.yaw_of_quat(R.normalize(qpos[:, a + 3:a + 7])) - self._ref_yaw[f]
-        c, s = np.cos(th), np.sin(th)
-        p = self._ref_xy[f]
-        self._ref_anchor[ids, 0] = qpos[:, a] - (c * p[:, 0] - s * p[:, 1])
-        self._ref_anchor[ids, 1] = qpos[:, a + 1] - (s * p[:, 0] + c * p[:, 1])
-        self._ref_anchor[ids, 2] = th
-
-    def _advance_tracking(self) -> None:
-        """One reference frame on; an env whose clip loops composes its anchor with the clip's loop map."""
-        f = self.ref_frame
-        nxt = self._ref_next(f)
-        w = np.flatnonzero(nxt <= f)
-        if len(w):
-            lp = self._clip_loop[self._frame_clip[f[w]]]
-            th = self._ref_anchor[w, 2]
-            c, s = np.cos(th), np.sin(th)
-            self._ref_anchor[w, 0] += c * lp[:, 0] - s * lp[:, 1]
-            self._ref_anchor[w, 1] += s * lp[:, 0] + c * lp[:, 1]
-            self._ref_anchor[w, 2] = th + lp[:, 2]
-        self.ref_frame = nxt
+        return MotionTracker(ds, qpos, qvel, act_qpos=self.arrays.host(self.act_qpos),
+                             act_dof=self.arrays.host(self.act_dof), root_qpos=self.root_qpos, root_dof=self.root_dof,
+                             lower=np.array([j in legs for j in self.joints]), num_skills=self.num_skills,
+                             num_envs=self.num_envs, asarray=self.arrays.asarray, xp=self.xp,
+                             device=self.physics.device)
 
     def restart_tracking(self, ids: Sequence[int]) -> None:
         """MT: track a random clip of each env's current skill from its first frame, aligned to the env's current
-        root pose (after ``skill`` was changed from outside, e.g. by ``trainer eval`` or a schedule)."""
-        ids = np.asarray(ids, dtype=np.int64)
-        for k in ids:
-            self.ref_frame[k] = self._clip_offsets[self.rng.choice(self._clips_of_skill[self.skill[k]])]
-        self._anchor_tracking(ids, self._qpos[ids])
+        root pose (after the skill was changed with :meth:`set_command`, e.g. by ``trainer eval`` or a schedule)."""
+        ids = self.arrays.like(np.asarray(ids, dtype=np.int64))
+        self.tracking.restart(ids, self.skill[ids], self._qpos[ids], self.rng)
 
-    def reference_position(self) -> np.ndarray:
-        """MT: ``(N, 2)`` world xy of the reference root at ``ref_frame`` (the anchored, looped clip trajectory)."""
-        p = self._ref_xy[self.ref_frame]
-        t = self._ref_anchor
-        c, s = np.cos(t[:, 2]), np.sin(t[:, 2])
-        return np.stack([t[:, 0] + c * p[:, 0] - s * p[:, 1], t[:, 1] + s * p[:, 0] + c * p[:, 1]], axis=1)
+    def reference_position(self) -> Any:
+        """MT: ``(N, 2)`` world xy of the reference root at the tracked frame (the anchored, looped clip trajectory)."""
+        return self.tracking.reference_position()
 
-    def foot_forces(self) -> np.ndarray:
+    def foot_forces(self) -> Any:
         """``(N, 2)`` vertical ground contact force on the left and right foot over the robot's weight ``m g``
         (nominal masses), from the last physics substep's contacts."""
-        return np.abs(self._sensordata[:, self._sensor["contact_force_feet"] + 2]) / self.robot_weight
+        return self.xp.abs(self._sensordata[:, self._sensor["contact_force_feet"] + 2]) / self.robot_weight
 
-    @staticmethod
-    def _orientation_heading(quat: np.ndarray) -> np.ndarray:
-        q = R.quat_mul(R.yaw_quat(-R.yaw_of_quat(quat)), quat)
-        return np.where(q[:, :1] < 0, -q, q)
-
-    def tracking_errors(self, quat: np.ndarray, v_local_xy: np.ndarray) -> dict[str, np.ndarray]:
-        """Squared errors ``(N,)`` of the MT terms (:data:`TRACKING_TERMS`) at the current state vs ``ref_frame``.
-
-        ``position``: root xy against :meth:`reference_position` (m^2); ``contact_force``:
-        :func:`trainer.rewards.contact_force_error` of :meth:`foot_forces` against the reference frame's
-        support shares (0 with the robot's whole weight on the reference's stance feet, shared equally).
-        """
-        f = self.ref_frame
-        q, qd = self._qpos[:, self.act_qpos], self._qvel[:, self.act_dof]
-        dq = q - self._ref_q[f]
-        qh = self._orientation_heading(quat)
-        dot = np.abs((qh * self._ref_quat_h[f]).sum(axis=1)).clip(max=1.0)
-        ang = self._qvel[:, self.root_dof + 3:self.root_dof + 6]
-        xy = self._qpos[:, self.root_qpos:self.root_qpos + 2]
-        return {
-            "q_lower": (dq[:, self._lower] ** 2).sum(1),
-            "q_upper": (dq[:, ~self._lower] ** 2).sum(1),
-            "qdot": ((qd - self._ref_qd[f]) ** 2).sum(1),
-            "position": ((xy - self.reference_position()) ** 2).sum(1),
-            "velocity": ((self.target_vel - v_local_xy) ** 2).sum(1),
-            "orientation": (2.0 * np.arccos(dot)) ** 2,  # roll/pitch angle between root and reference (yaw-free)
-            "angular_velocity": ((ang - self._ref_ang[f]) ** 2).sum(1),
-            "torque": (self._force ** 2).sum(1),
-            "contact_force": contact_force_error(self.foot_forces(), self._ref_support[f]),
-        }
+    def tracking_errors(self, quat: Any, v_local_xy: Any) -> dict[str, Any]:
+        """Squared errors ``(N,)`` of the MT terms (:data:`trainer.rewards.terms.TRACKING_TERMS`) at the current
+        state vs the tracked frame (:meth:`trainer.env.tracking.MotionTracker.errors`)."""
+        qpos, qvel = self._qpos, self._qvel
+        return self.tracking.errors(
+            q=qpos[:, self.act_qpos], qd=qvel[:, self.act_dof], quat=quat,
+            ang=qvel[:, self.root_dof + 3:self.root_dof + 6], xy=qpos[:, self.root_qpos:self.root_qpos + 2],
+            v_error_xy=self.target_vel - v_local_xy, torque=self._force, foot_force=self.foot_forces())
 
     def _policy_obs(self) -> Any:
         return self.xp.concat([self.xp.reshape(self.pol_hist, (self.num_envs, -1)), self._tail()], axis=1)
 
     def _value_obs(self) -> Any:
         return self.xp.concat([self.xp.reshape(self.val_hist, (self.num_envs, -1)), self._tail()], axis=1)
-
-    def _to_torch(self, x: Any) -> torch.Tensor:
-        """float32 tensor on ``device`` (numpy: one host copy; a device tensor of the warp backend: as is)."""
-        if isinstance(x, np.ndarray):
-            return self._dev(torch.from_numpy(x.astype(np.float32)))
-        return x.to(self.device, torch.float32)
-
-    def _tensor(self, x: Any, copy: bool = False) -> torch.Tensor:
-        """A bool/int backend array as a tensor on ``device``, dtype kept."""
-        if isinstance(x, np.ndarray):
-            return self._dev(torch.from_numpy(x.copy() if copy else x))
-        return (x.clone() if copy else x).to(self.device)
-
-    def _dev(self, t: torch.Tensor) -> torch.Tensor:
-        return t if self.device.type == "cpu" else t.to(self.device)
 
     def _skill_speeds(self) -> np.ndarray:
         """Mean horizontal root speed (m/s) of each skill's reference frames (``env.target_vx_mode = "reference"``)."""
@@ -968,17 +627,10 @@ class LocomotionEnv:
         out_v[:, dv] = qvel[:, sv]
         return out_q, out_v
 
-    def _like(self, a: Any, dtype: Any = None) -> Any:
-        """``a`` (host or device array) as an array of the backend, float arrays in the backend's float dtype."""
-        if self.xp is np:
-            return np.asarray(a, dtype=dtype)
-        t = torch.as_tensor(a, device=self.physics.device)
-        return t.to(self.physics.dtype) if dtype is float else t
-
     def _reset_envs(self, ids: np.ndarray, rsi: np.ndarray | None = None) -> None:
         """Reset envs ``ids``; ``rsi`` (bool per id) forces the reference/nominal choice."""
         xp = self.xp
-        ids = self._like(ids)
+        ids = self.arrays.like(ids)
         n = len(ids)
         if n == 0:
             return
@@ -991,34 +643,30 @@ class LocomotionEnv:
         self.target_vel[ids, 1] = rng.uniform(*cfg.target_vy, n)
         if rsi is None:
             rsi = rng.random(n) < cfg.rsi_prob if self.reference is not None else xp.zeros(n, dtype=xp.bool)
-        rsi = self._like(rsi)
-        if self.dr is not None:
-            self._randomize_model(ids)
+        rsi = self.arrays.like(rsi)
+        if self.randomizer is not None:
+            self.randomizer.randomize_model(ids, rng)
 
         qpos = xp.tile(self.nominal_qpos, (n, 1))
         qvel = xp.zeros((n, m.nv), dtype=qpos.dtype, device=self.physics.device)
         r = self._ids(rsi)
         ref = None
         if len(r):
-            ref = self.reference.states(len(r), skill=self._host(self.skill[ids[r]]))
-            qpos[r], qvel[r] = self._dataset_qpos(self._like(ref.qpos, float), self._like(ref.qvel, float))
+            ref = self.reference.states(len(r), skill=self.arrays.host(self.skill[ids[r]]))
+            qpos[r], qvel[r] = self._dataset_qpos(self.arrays.like(ref.qpos, float), self.arrays.like(ref.qvel, float))
             qpos[r, self.root_qpos:self.root_qpos + 2] = 0.0
         self.reference_frame[ids] = -1
         if len(r):
-            self.reference_frame[ids[r]] = self._like(ref.frame)
-        if cfg.reference_tracking:  # MT: RSI envs track from their frame, the others from a clip's start
-            for k in np.flatnonzero(~rsi):
-                c = rng.choice(self._clips_of_skill[self.skill[ids[k]]])
-                self.ref_frame[ids[k]] = self._clip_offsets[c]
-            if len(r):
-                self.ref_frame[ids[r]] = np.asarray(ref.frame)
+            self.reference_frame[ids[r]] = self.arrays.like(ref.frame)
+        if self.tracking is not None:  # MT: RSI envs track from their frame, the others from a clip's start
+            self.tracking.start(ids, self.skill[ids], rsi, self.arrays.like(ref.frame) if len(r) else None, rng)
         a, v = self.root_qpos, self.root_dof
         if cfg.random_heading:
             yaw = rng.uniform(-np.pi, np.pi, n)
             qpos[:, a + 3:a + 7] = X.normalize(X.quat_mul(X.yaw_quat(yaw), qpos[:, a + 3:a + 7]))
-            qvel[:, v:v + 3] = _rotate_z(qvel[:, v:v + 3], xp.cos(yaw), xp.sin(yaw))  # world-frame linear velocity
-        if cfg.reference_tracking:
-            self._anchor_tracking(ids, qpos)
+            qvel[:, v:v + 3] = from_heading(qvel[:, v:v + 3], xp.cos(yaw), xp.sin(yaw))  # world-frame linear velocity
+        if self.tracking is not None:
+            self.tracking.align(ids, qpos)
 
         self.physics.reset(ids)
         self._qpos[ids] = qpos
@@ -1038,7 +686,7 @@ class LocomotionEnv:
         hist = xp.zeros((n, self.amp_history, feats.shape[1]), dtype=feats.dtype, device=self.physics.device) \
             + feats[:, None]
         if ref is not None:
-            hist[r] = self._like(ref.feature_history, float)[:, -self.amp_history:]
+            hist[r] = self.arrays.like(ref.feature_history, float)[:, -self.amp_history:]
         self.amp_hist[ids] = hist
         quat = qpos[:, a + 3:a + 7]
         pol, val = self._frames(ids, quat, noise=True)
@@ -1048,16 +696,14 @@ class LocomotionEnv:
         self.episode_return[ids] = 0.0
         self.feet_air_time[ids] = 0.0
         self._feet_down[ids] = True
-        if self.dr is not None:
-            lo, hi = self.dr.action_delay_s
-            delay = xp.astype(xp.floor(rng.uniform(lo, hi, n) / self.robot.timestep + 1e-9), xp.int64)
-            self.delay[ids] = xp.clip(delay, 0, self._max_delay)
-            self.push_countdown[ids] = self._push_interval(n)
+        if self.randomizer is not None:
+            self.delay[ids] = self.randomizer.action_delay(n, rng)
+            self.push_countdown[ids] = self.randomizer.push_interval(n, rng)
 
     def reset_to(self, ids: Sequence[int], rsi: bool) -> None:
         """Reset ``ids`` from reference states (``rsi=True``) or the nominal pose (tests and tools)."""
-        ids = self._like(np.asarray(ids, dtype=np.int64))
-        self._reset_envs(ids, self._like(np.full(len(ids), bool(rsi))))
+        ids = self.arrays.like(np.asarray(ids, dtype=np.int64))
+        self._reset_envs(ids, self.arrays.like(np.full(len(ids), bool(rsi))))
 
     def set_state(self, ids: Sequence[int], qpos: np.ndarray, qvel: np.ndarray | None = None,
                   continue_history: bool = False) -> None:
@@ -1068,9 +714,9 @@ class LocomotionEnv:
         velocities differenced from the previous state, are shifted into the AMP history as
         :meth:`step` does (a kinematic replay through the environment's own feature path).
         """
-        ids = self._like(np.asarray(ids, dtype=np.int64))
-        self._qpos[ids] = self._like(qpos, float)
-        self._qvel[ids] = 0.0 if qvel is None else self._like(qvel, float)
+        ids = self.arrays.like(np.asarray(ids, dtype=np.int64))
+        self._qpos[ids] = self.arrays.like(qpos, float)
+        self._qvel[ids] = 0.0 if qvel is None else self.arrays.like(qvel, float)
         self.physics.forward(ids)
         feats = self._features(ids, restart=not continue_history)
         if continue_history:
@@ -1085,52 +731,31 @@ class LocomotionEnv:
         self.val_hist[ids] = val[:, None]
 
     # ------------------------------------------------------------------ domain randomization
-    def _push_interval(self, n: int) -> Any:
-        xp = self.xp
-        lo, hi = self.dr.push_interval_s
-        return xp.astype(xp.clip(xp.round(self.rng.uniform(lo, hi, n) / self.control_dt), 1, None), xp.int64)
-
     def _apply_pushes(self) -> None:
         self.push_countdown -= 1
         ids = self._ids(self.push_countdown <= 0)
         if len(ids) == 0:
             return
-        lo, hi = self.dr.push_velocity
         v = self.root_dof
-        self._qvel[ids, v:v + 2] += self.rng.uniform(lo, hi, (len(ids), 2))
-        self.push_countdown[ids] = self._push_interval(len(ids))
+        self._qvel[ids, v:v + 2] += self.randomizer.push_velocity(len(ids), self.rng)
+        self.push_countdown[ids] = self.randomizer.push_interval(len(ids), self.rng)
         self.physics.forward(ids)
-
-    def _randomize_model(self, ids: Any) -> None:
-        xp, d, rng, n = self.xp, self.dr, self.rng, len(ids)
-        bodies = self._robot_bodies_x
-        scale = xp.ones((n, self.model.nbody), dtype=self._mass0.dtype, device=self.physics.device)
-        scale[:, bodies] = rng.uniform(*d.link_mass_scale, (n, len(bodies)))
-        mass = self._mass0[None] * scale
-        mass[:, self.root_body] = xp.clip(mass[:, self.root_body] + rng.uniform(*d.root_mass_add, n),
-                                          0.1 * float(self._mass0[self.root_body]), None)
-        ratio = xp.where(self._mass0[None] > 0, mass / xp.clip(self._mass0[None], 1e-12, None), 1.0)
-        self._mass[ids] = mass
-        self._inertia[ids] = self._inertia0[None] * ratio[:, :, None]
-        fr = xp.tile(self._friction0[None], (n, 1, 1))
-        fr[:, :, 0] = rng.uniform(*d.floor_friction, (n, 1))
-        self._friction[ids] = fr
-        self._frictionloss[ids] = self._frictionloss0[None] * rng.uniform(*d.frictionloss_scale, (n, self.model.nv))
-        self._armature[ids] = self._armature0[None] * rng.uniform(*d.armature_scale, (n, self.model.nv))
-        self.physics.set_const(ids)
 
     # ------------------------------------------------------------------ state for checkpoints
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue bit-identically (simulation rows, histories, RNG)."""
-        copy = (lambda a: a.copy() if isinstance(a, np.ndarray) else a.clone())  # MT tables stay numpy
+        copy = (lambda a: a.copy() if isinstance(a, np.ndarray) else a.clone())
+        N = self.num_envs
+        # the MT state keeps its checkpoint names (zeros without MT, as checkpoints have always had them)
+        tracking = self.tracking.state() if self.tracking is not None else {
+            "ref_frame": np.zeros(N, dtype=np.int64), "_ref_anchor": np.zeros((N, 3))}
         return {
             "sim_state": self.physics.get_state(),
-            "arrays": {k: copy(getattr(self, k)) for k in (
+            "arrays": {**{k: copy(getattr(self, k)) for k in (
                 "skill", "target_vel", "episode_step", "episode_return", "target", "prev_action", "delay",
                 "_target_hist", "push_countdown", "pol_hist", "val_hist", "amp_hist", "_warn_count",
-                "reference_frame", "termination_counts", "ref_frame", "_ref_anchor", "feet_air_time", "_feet_down")},
-            "model_fields": None if self.dr is None else {
-                k: copy(getattr(self, k)) for k in ("_mass", "_inertia", "_friction", "_frictionloss", "_armature")},
+                "reference_frame", "termination_counts", "feet_air_time", "_feet_down")}, **tracking},
+            "model_fields": None if self.randomizer is None else self.randomizer.state(),
             "rng": self.rng.bit_generator.state,
             "reference_rng": None if self.reference is None else self.reference.rng.bit_generator.state,
             "total_steps": self.total_steps,
@@ -1140,12 +765,17 @@ class LocomotionEnv:
         }
 
     def set_state_dict(self, state: dict[str, Any]) -> None:
+        mt = {"ref_frame": "frame", "_ref_anchor": "anchor"}
         for k, v in state["arrays"].items():
-            dst = getattr(self, k)
-            dst[...] = v if isinstance(dst, np.ndarray) else self._like(v)
-        if self.dr is not None and state["model_fields"] is not None:
-            for k, v in state["model_fields"].items():
-                getattr(self, k)[...] = v if self.xp is np else self._like(v)
+            if k in mt:
+                if self.tracking is None:
+                    continue
+                dst = getattr(self.tracking, mt[k])
+            else:
+                dst = getattr(self, k)
+            dst[...] = v if isinstance(dst, np.ndarray) else self.arrays.like(v)
+        if self.randomizer is not None and state["model_fields"] is not None:
+            self.randomizer.load_state(state["model_fields"], self.arrays.like)
         self.physics.set_state(state["sim_state"])  # recomputes constants and derived fields
         self.rng.bit_generator.state = state["rng"]
         if self.reference is not None and state["reference_rng"] is not None:
@@ -1155,5 +785,5 @@ class LocomotionEnv:
         if prev is None:  # a checkpoint from before the difference operator: restart the velocities
             self._feat_prev = None
         else:
-            self._feat_prev = FeatureState(**{k: v.copy() if self.xp is np else self._like(v)
+            self._feat_prev = FeatureState(**{k: v.copy() if self.xp is np else self.arrays.like(v)
                                               for k, v in prev.items()})
