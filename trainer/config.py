@@ -26,9 +26,10 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from motionkit.errors import ConfigError
+from motionkit.typed_config import apply_table, read_toml, to_dict, toml_table
 from trainer.algorithms.amp import AMPConfig
 from trainer.algorithms.networks import ActorCriticConfig
 from trainer.config_legacy import reward_tables as legacy_reward_tables
@@ -50,13 +51,13 @@ class EnvConfig:
     action_filter_alpha: float = 0.6  # first-order low-pass: target = a * new + (1 - a) * previous target
     # observations
     obs_history: int = 10  # control steps in the policy/value history, current included
-    base_orientation: str = "quat_heading"  # quat_heading (yaw removed) | quat_world | gravity
+    base_orientation: Literal["quat_heading", "quat_world", "gravity"] = "quat_heading"  # quat_heading (yaw removed) | quat_world | gravity
     # commands
     target_vx: tuple[float, float] = (0.5, 1.5)  # m/s, uniform, robot frame
     target_vy: tuple[float, float] = (0.0, 0.0)
     # "uniform": v*_x ~ U[target_vx] whatever the skill (the paper). "reference": v*_x ~ U[target_vx_factor] x
     # the skill's mean reference speed (from the dataset), so no skill is asked for a speed its clips never show
-    target_vx_mode: str = "uniform"
+    target_vx_mode: Literal["uniform", "reference"] = "uniform"
     target_vx_factor: tuple[float, float] = (0.8, 1.2)
     # initial states
     rsi_prob: float = 0.1  # reference state initialisation probability
@@ -66,7 +67,7 @@ class EnvConfig:
     reference_tracking: bool = False
     # stepping
     threads: int = 2  # physics threads (mujoco backend)
-    backend: str = "mujoco"  # physics: mujoco (MuJoCo C, host) | warp (MuJoCo Warp on train.device; the [warp] extra)
+    backend: Literal["mujoco", "warp"] = "mujoco"  # physics: mujoco (MuJoCo C, host) | warp (MuJoCo Warp on train.device; the [warp] extra)
     physics_check: bool = True  # raise PhysicsError on MuJoCo warnings / non-finite state
 
 
@@ -95,13 +96,13 @@ class RunConfig:
     iterations: int = 30_000
     seed: int = 0
     device: str = "cpu"
-    mode: str = "multi"  # multi (skill-conditioned policy and D) | nscd (D unconditioned) | ss (one skill)
+    mode: Literal["multi", "nscd", "ss"] = "multi"  # multi (skill-conditioned policy and D) | nscd (D unconditioned) | ss (one skill)
     single_skill: str = ""  # skill name for mode = "ss" (default: the dataset's first skill)
     disc_batch_size: int = 4096  # reference and policy windows per discriminator update
     disc_updates: int = 0  # discriminator updates per iteration; 0 = ppo.num_learning_epochs * ppo.num_mini_batches
     disc_warmup_iterations: int = 0  # iterations with style reward 0 while D trains
     torch_threads: int = 1
-    rollout_dtype: str = "float32"  # float32 | bfloat16: rollout inference with bf16 copies of actor and critic (CPU AMX)
+    rollout_dtype: Literal["float32", "bfloat16"] = "float32"  # float32 | bfloat16: rollout inference with bf16 copies of actor and critic (CPU AMX)
     checkpoint_every: int = 100  # iterations; the last checkpoint is also kept as latest.pt
     keep_checkpoints: int = 3  # numbered checkpoints kept besides latest.pt
     log_every: int = 1  # console line every N iterations
@@ -119,12 +120,12 @@ class TrainConfig:
     train: RunConfig = field(default_factory=RunConfig)
 
     def to_dict(self) -> dict[str, Any]:
-        return {s: _section_dict(getattr(self, s)) for s in SECTIONS}
+        return {s: to_dict(getattr(self, s)) for s in SECTIONS}
 
     def to_toml(self) -> str:
         lines: list[str] = []
         for s, values in self.to_dict().items():
-            _toml_table(s, values, lines)
+            toml_table(s, values, lines)
         return "\n".join(lines)
 
     @classmethod
@@ -135,71 +136,6 @@ class TrainConfig:
 
 
 SECTIONS = ("env", "domain_rand", "policy", "ppo", "amp", "reward", "train")
-
-
-def _section_dict(obj: Any) -> dict[str, Any]:
-    out = {}
-    for f in dataclasses.fields(obj):
-        v = getattr(obj, f.name)
-        out[f.name] = _section_dict(v) if dataclasses.is_dataclass(v) else list(v) if isinstance(v, tuple) else v
-    return out
-
-
-def _toml_table(name: str, values: dict[str, Any], lines: list[str]) -> None:
-    """``[name]`` with its scalar keys, then its sub-tables as ``[name.key]``."""
-    scalars = [f"{k} = {_toml_value(v)}" for k, v in values.items() if not isinstance(v, dict)]
-    if scalars or not values:
-        lines += [f"[{name}]", *scalars, ""]
-    for k, v in values.items():
-        if isinstance(v, dict):
-            _toml_table(f"{name}.{k}", v, lines)
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v) if not (isinstance(v, float) and v != v) else "nan"
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if v is None:
-        return '"none"'
-    raise TypeError(f"cannot write {type(v)} to TOML")
-
-
-def _coerce(value: Any, current: Any, key: str, where: str) -> Any:
-    """Convert a TOML value to the type of the field's current value."""
-    if value == "none" and (current is None or key.endswith("max_grad_norm")):
-        return None
-    if isinstance(current, bool):
-        if not isinstance(value, bool):
-            raise ConfigError(f"{key}: expected true/false, got {value!r}", where)
-        return value
-    if isinstance(current, int) and not isinstance(current, bool):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
-            raise ConfigError(f"{key}: expected an integer, got {value!r}", where)
-        return int(value)
-    if isinstance(current, float) or (current is None and isinstance(value, (int, float))):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{key}: expected a number, got {value!r}", where)
-        return float(value)
-    if isinstance(current, str):
-        if not isinstance(value, str):
-            raise ConfigError(f"{key}: expected a string, got {value!r}", where)
-        return value
-    if isinstance(current, tuple):
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key}: expected a list, got {value!r}", where)
-        if not current or all(isinstance(x, int) and not isinstance(x, bool) for x in current):
-            if not all(isinstance(x, int) and not isinstance(x, bool) for x in value):
-                raise ConfigError(f"{key}: expected a list of integers, got {value!r}", where)
-            return tuple(int(x) for x in value)
-        if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
-            raise ConfigError(f"{key}: expected a list of numbers, got {value!r}", where)
-        return tuple(float(x) for x in value)
-    return value
 
 
 def apply_dict(cfg: TrainConfig, raw: dict[str, Any], where: str = "config") -> None:
@@ -215,21 +151,7 @@ def apply_dict(cfg: TrainConfig, raw: dict[str, Any], where: str = "config") -> 
             raise ConfigError(f"unknown section [{section}] (known: {', '.join(SECTIONS)})", where)
         if not isinstance(values, dict):
             raise ConfigError(f"[{section}] must be a table", where)
-        _apply_table(getattr(cfg, section), values, section, where)
-
-
-def _apply_table(obj: Any, values: dict[str, Any], name: str, where: str) -> None:
-    names = {f.name for f in dataclasses.fields(obj)}
-    for key, value in values.items():
-        if key not in names:
-            raise ConfigError(f"unknown key {name}.{key} (known: {', '.join(sorted(names))})", where)
-        current = getattr(obj, key)
-        if dataclasses.is_dataclass(current):
-            if not isinstance(value, dict):
-                raise ConfigError(f"{name}.{key} must be a table", where)
-            _apply_table(current, value, f"{name}.{key}", where)
-        else:
-            setattr(obj, key, _coerce(value, current, f"{name}.{key}", where))
+        apply_table(getattr(cfg, section), values, where, section)
 
 
 def config_path(name_or_path: str | Path) -> Path:
@@ -249,10 +171,7 @@ def load_raw(name_or_path: str | Path, _seen: tuple[Path, ...] = ()) -> list[tup
     path = config_path(name_or_path).resolve()
     if path in _seen:
         raise ConfigError("circular 'extends'", path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"invalid TOML: {e}", path) from None
+    raw = read_toml(path)
     chain: list[tuple[Path, dict[str, Any]]] = []
     base = raw.get("extends")
     if base is not None:
@@ -307,11 +226,7 @@ def resolve(
     if robot is not None:
         rp = CONFIG_DIR / f"{robot}.toml"
         if rp.is_file():
-            try:
-                raw = tomllib.loads(rp.read_text())
-            except tomllib.TOMLDecodeError as e:
-                raise ConfigError(f"invalid TOML: {e}", rp) from None
-            apply_dict(cfg, raw, str(rp))
+            apply_dict(cfg, read_toml(rp), str(rp))
     for text in overrides:
         section, name, value = parse_override(text)
         apply_dict(cfg, override_dict(section, name, value), f"--set {text}")
@@ -322,18 +237,12 @@ def resolve(
 def validate(cfg: TrainConfig) -> None:
     """Cross-field checks; each problem is one ConfigError line."""
     e, t, d = cfg.env, cfg.train, cfg.domain_rand
-    if e.backend not in ("mujoco", "warp"):
-        raise ConfigError(f"env.backend must be mujoco or warp, not '{e.backend}'")
-    if e.base_orientation not in ("quat_heading", "quat_world", "gravity"):
-        raise ConfigError(f"env.base_orientation must be quat_heading, quat_world or gravity, not '{e.base_orientation}'")
     if not 0.0 < e.action_filter_alpha <= 1.0:
         raise ConfigError("env.action_filter_alpha must be in (0, 1]")
     if e.obs_history < 1 or e.num_envs < 1 or e.threads < 1:
         raise ConfigError("env.obs_history, env.num_envs and env.threads must be >= 1")
     if not 0.0 <= e.rsi_prob <= 1.0:
         raise ConfigError("env.rsi_prob must be in [0, 1]")
-    if e.target_vx_mode not in ("uniform", "reference"):
-        raise ConfigError(f"env.target_vx_mode must be uniform or reference, not '{e.target_vx_mode}'")
     for name in ("target_vx", "target_vy", "target_vx_factor"):
         lo_hi = getattr(e, name)
         if len(lo_hi) != 2 or lo_hi[0] > lo_hi[1]:
@@ -342,19 +251,15 @@ def validate(cfg: TrainConfig) -> None:
         v = getattr(d, f.name)
         if isinstance(v, tuple) and (len(v) != 2 or v[0] > v[1]):
             raise ConfigError(f"domain_rand.{f.name} must be [lo, hi] with lo <= hi")
-    if t.rollout_dtype not in ("float32", "bfloat16"):
-        raise ConfigError(f"train.rollout_dtype must be float32 or bfloat16, not '{t.rollout_dtype}'")
     if cfg.reward.uses_tracking and not e.reference_tracking:
         raise ConfigError("reward.tracking terms (the MT baseline) need env.reference_tracking = true")
     if e.backend == "warp" and cfg.reward.tracking.contact_force.weight:
         raise ConfigError("reward.tracking.contact_force needs the feet's contact forces, which MuJoCo Warp's contact "
                           "sensors do not report (zeros in mujoco-warp 4.0.0): set its weight to 0 on the warp backend")
-    for key, v in _leaves("reward", _section_dict(cfg.reward)):
+    for key, v in _leaves("reward", to_dict(cfg.reward)):
         if isinstance(v, float) and not (math.isfinite(v) and v >= 0):
             raise ConfigError(f"{key} must be a finite number >= 0 (the energy weight is that of a penalty), "
                               f"not {v!r}")
-    if t.mode not in ("multi", "nscd", "ss"):
-        raise ConfigError(f"train.mode must be multi, nscd or ss, not '{t.mode}'")
     if cfg.amp.mismatched_negatives and t.mode != "multi":
         raise ConfigError("amp.mismatched_negatives needs train.mode = 'multi' (a skill-conditioned discriminator)")
     if t.iterations < 0 or t.checkpoint_every < 1 or t.disc_batch_size < 1:
@@ -378,7 +283,7 @@ def _leaves(prefix: str, d: dict[str, Any]):
 def _validate_numbers(cfg: TrainConfig) -> None:
     """Ranges of the optimisation settings, and no NaN anywhere; each problem one ConfigError line."""
     for s in SECTIONS:
-        for key, v in _leaves(s, _section_dict(getattr(cfg, s))):
+        for key, v in _leaves(s, to_dict(getattr(cfg, s))):
             vals = v if isinstance(v, list) else (v,)
             if any(isinstance(x, float) and math.isnan(x) for x in vals):
                 raise ConfigError(f"{key} is nan")
@@ -394,7 +299,6 @@ def _validate_numbers(cfg: TrainConfig) -> None:
     need(p.num_mini_batches >= 1 and p.num_learning_epochs >= 1,
          f"ppo.num_mini_batches and ppo.num_learning_epochs must be >= 1 (got {p.num_mini_batches}, "
          f"{p.num_learning_epochs})")
-    need(p.schedule in ("adaptive", "fixed"), f"ppo.schedule must be adaptive or fixed, not '{p.schedule}'")
     for name in ("learning_rate", "lr_min", "lr_max", "desired_kl", "clip_param"):
         positive(f"ppo.{name}", getattr(p, name))
     need(p.lr_min <= p.lr_max, f"ppo.lr_min ({p.lr_min:g}) must be <= ppo.lr_max ({p.lr_max:g})")

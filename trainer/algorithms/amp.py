@@ -38,6 +38,7 @@ discriminator stays the same on every rank.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 from torch import nn
@@ -54,7 +55,7 @@ class AMPConfig:
     """Discriminator architecture, loss weights and optimiser settings."""
 
     hidden: tuple[int, ...] = PAPER_HIDDEN
-    activation: str = "elu"
+    activation: Literal["elu", "relu", "tanh", "silu"] = "elu"
     learning_rate: float = 1e-3  # fixed (paper)
     betas: tuple[float, float] = (0.9, 0.999)
     grad_penalty_weight: float = 10.0  # w_gp, 5-10 in AMP trainers

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 from torch import nn
@@ -81,7 +82,7 @@ class ActorCriticConfig:
 
     actor_hidden: tuple[int, ...] = PAPER_HIDDEN
     critic_hidden: tuple[int, ...] = PAPER_HIDDEN
-    activation: str = "elu"
+    activation: Literal["elu", "relu", "tanh", "silu"] = "elu"
     init_noise_std: float = 0.5
     normalize_obs: bool = True
     obs_clip: float = 10.0

@@ -50,7 +50,7 @@ same step. The mini-batches are each rank's own (``num_mini_batches`` per rank).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Iterator, NamedTuple
+from typing import Iterator, Literal, NamedTuple
 
 import torch
 from torch import nn
@@ -74,11 +74,11 @@ class PPOConfig:
     use_clipped_value_loss: bool = True
     entropy_coef: float = 0.01
     learning_rate: float = 1e-5  # initial learning rate (paper)
-    schedule: str = "adaptive"  # "adaptive" (KL-driven) or "fixed"
+    schedule: Literal["adaptive", "fixed"] = "adaptive"  # KL-driven or fixed
     desired_kl: float = 0.01
     lr_min: float = 1e-5
     lr_max: float = 1e-2
-    max_grad_norm: float = 1.0
+    max_grad_norm: float | None = 1.0  # "none" in TOML: no clipping
     normalize_advantages: bool = True  # over the whole rollout, once
     normalize_advantages_per_minibatch: bool = False  # instead, per mini-batch
     bootstrap_timeouts: bool = True
