@@ -309,3 +309,10 @@ def test_ppo_solves_point_mass_reach_and_hold() -> None:
     with torch.no_grad():
         trained_return, _ = _episode_returns(lambda o: ac.act_inference(o))
     assert trained_return > 0.8 * upper_bound, (trained_return, upper_bound, random_return, still_return)
+
+
+def test_update_without_gradient_clipping() -> None:
+    """ppo.max_grad_norm = "none" (the config reads it as None) means no clipping; the update crashed on it."""
+    ppo = _filled_ppo(PPOConfig(num_steps_per_env=8, num_learning_epochs=1, num_mini_batches=2, max_grad_norm=None))
+    stats = ppo.update()
+    assert math.isfinite(stats["grad_norm"]) and stats["grad_norm"] > 0

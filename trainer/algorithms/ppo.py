@@ -383,7 +383,9 @@ class PPO:
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             distributed.all_reduce_gradients(ac.parameters(), self.parallel)  # the mean gradient of all ranks
-            grad_norm = nn.utils.clip_grad_norm_(ac.parameters(), cfg.max_grad_norm)
+            # max_grad_norm None ("none"): no clipping, the norm is still reported
+            max_norm = float("inf") if cfg.max_grad_norm is None else cfg.max_grad_norm
+            grad_norm = nn.utils.clip_grad_norm_(ac.parameters(), max_norm)
             self.optimizer.step()
 
             step_stats = {
