@@ -60,7 +60,7 @@ def quality(robot: str, solver: str, repeats: int) -> dict:
         cres = max(cres, st.worst_constraint)
         q = clip.joint_pos
         viol += int(((q < lim[:, 0] - 1e-9) | (q > lim[:, 1] + 1e-9)).sum())
-    return {"robot": robot, "solver": solver, "frames": frames, "fps": frames / seconds,
+    return {"robot": robot, "solver": solver, "frames": frames, "frames_per_s": frames / seconds,
             "foot_mm": 1e3 * float(np.mean(feet)), "pen_mm": 1e3 * pen, "cres": cres, "viol": viol}
 
 
@@ -80,13 +80,13 @@ def fixed_cost() -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         wall, text = _run(exe + [str(raw_mocap_dir() / CLIPS[0]), "--robot", "g1", "--out", tmp, "--force"])
         m = re.search(r"(\d+) clips, (\d+) frames, (\d+) frames/s per worker", text)
-        frames, fps = int(m.group(2)), float(m.group(3))
-        out["single_wall_s"], out["single_loop_s"] = wall, frames / fps
+        frames, rate = int(m.group(2)), float(m.group(3))  # throughput (frames/s), not a frame rate
+        out["single_wall_s"], out["single_loop_s"] = wall, frames / rate
         wall, text = _run(exe + [str(raw_mocap_dir()), "--robot", "g1", "--out", tmp, "--force", "--workers", "1"])
         m = re.search(r"(\d+) clips, (\d+) frames, (\d+) frames/s per worker", text)
-        n, frames, fps = int(m.group(1)), int(m.group(2)), float(m.group(3))
-        out.update(batch_clips=n, batch_frames=frames, batch_wall_s=wall, batch_loop_s=frames / fps,
-                   batch_loop_fps=fps, batch_fps=frames / wall)
+        n, frames, rate = int(m.group(1)), int(m.group(2)), float(m.group(3))
+        out.update(batch_clips=n, batch_frames=frames, batch_wall_s=wall, batch_loop_s=frames / rate,
+                   batch_loop_frames_per_s=rate, batch_frames_per_s=frames / wall)
     return out
 
 
@@ -107,15 +107,15 @@ def main() -> None:
              "| robot | solver | frames | frames/s in loop | mean foot err [mm] | worst penetr. [mm] | "
              "worst constr. | limit violations |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['robot']} | {r['solver']} | {r['frames']} | {r['fps']:.0f} | {r['foot_mm']:.1f} | "
+        lines.append(f"| {r['robot']} | {r['solver']} | {r['frames']} | {r['frames_per_s']:.0f} | {r['foot_mm']:.1f} | "
                      f"{r['pen_mm']:.1f} | {r['cres']:.1e} | {r['viol']} |")
     single_fixed = fc["single_wall_s"] - fc["single_loop_s"]
     per_clip = (fc["batch_wall_s"] - fc["batch_loop_s"] - single_fixed) / max(fc["batch_clips"] - 1, 1)
     lines += ["", f"- one process, G1, SFU walk ({CLIPS[0]}): {fc['single_wall_s']:.2f} s wall, "
                   f"{fc['single_loop_s']:.2f} s in loop: fixed cost {single_fixed:.2f} s",
               f"- batch, G1, {fc['batch_clips']} shipped clips, --workers 1: {fc['batch_wall_s']:.2f} s wall for "
-              f"{fc['batch_frames']} frames = {fc['batch_fps']:.0f} frames/s end to end against "
-              f"{fc['batch_loop_fps']:.0f} in loop ({100 * fc['batch_fps'] / fc['batch_loop_fps']:.0f} %); "
+              f"{fc['batch_frames']} frames = {fc['batch_frames_per_s']:.0f} frames/s end to end against "
+              f"{fc['batch_loop_frames_per_s']:.0f} in loop ({100 * fc['batch_frames_per_s'] / fc['batch_loop_frames_per_s']:.0f} %); "
               f"per further clip {per_clip:.3f} s outside the loop", ""]
     text = "\n".join(lines)
     print(text)

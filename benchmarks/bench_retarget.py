@@ -54,7 +54,7 @@ def bench(robot: str, solver: str, repeats: int) -> dict:
         t_solve += best
         feet = [clip.target_names.index(n) for n in ("left_foot", "right_foot")]
         feet_err.append(clip.ik_residual[:, feet].mean())
-    return {"robot": robot, "solver": solver, "frames": frames, "fps": frames / t_solve,
+    return {"robot": robot, "solver": solver, "frames": frames, "frames_per_s": frames / t_solve,
             "prep_ms_per_clip": 1e3 * t_prep / len(CLIPS), "feet_err_mm": 1e3 * float(np.mean(feet_err))}
 
 
@@ -68,7 +68,7 @@ def main() -> None:
     lines = ["| robot | solver | output frames | frames/s (1 core) | mean foot error [mm] | load+targets [ms/clip] |",
              "|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['robot']} | {r['solver']} | {r['frames']} | {r['fps']:.0f} | {r['feet_err_mm']:.1f} | "
+        lines.append(f"| {r['robot']} | {r['solver']} | {r['frames']} | {r['frames_per_s']:.0f} | {r['feet_err_mm']:.1f} | "
                      f"{r['prep_ms_per_clip']:.1f} |")
     text = "\n".join(lines)
     print(text)

@@ -135,7 +135,7 @@ def bench(robot: str, solvers: list[str], repeats: int) -> list[dict]:
             maxviol = max(maxviol, float(excess.max()))
         rows.append({
             "robot": robot, "solver": label, "frames": frames,
-            "fps_solve": frames / t_solve, "fps_pipeline": frames / t_pipe,
+            "frames_per_s_solve": frames / t_solve, "frames_per_s_pipeline": frames / t_pipe,
             "feet_mean": 1e3 * float(np.concatenate(feet_err).mean()), "feet_max": 1e3 * feet_max,
             "hands_mean": 1e3 * float(np.concatenate(hand_err).mean()) if hand_err else None,
             "hands_max": 1e3 * hand_max if hand_err else None,
@@ -154,7 +154,7 @@ HEADER = ("| robot | solver | frames | frames/s solve | frames/s pipeline | foot
 def _row(r: dict) -> str:
     hands = "-" if r["hands_mean"] is None else f"{r['hands_mean']:.1f} / {r['hands_max']:.1f}"
     viol = "0" if r["viol"] == 0 else f"{r['viol']} (max {r['maxviol']:.3f} rad)"
-    return (f"| {r['robot']} | {r['solver']} | {r['frames']} | {r['fps_solve']:.0f} | {r['fps_pipeline']:.0f} | "
+    return (f"| {r['robot']} | {r['solver']} | {r['frames']} | {r['frames_per_s_solve']:.0f} | {r['frames_per_s_pipeline']:.0f} | "
             f"{r['feet_mean']:.1f} / {r['feet_max']:.1f} | {hands} | {r['pen']:.1f} | {viol} | "
             f"{r['cres']:.1e} | {r['vpeak']:.1f} | {'-' if r['coll'] is None else r['coll']} |")
 

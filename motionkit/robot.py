@@ -189,6 +189,16 @@ class RobotSpec:
     velocity_limit: dict[str, float] = field(default_factory=lambda: {"*": 20.0})
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 
+    @property
+    def control_dt(self) -> float:
+        """The control step (s): robot.toml ``[sim] timestep x substeps``, the one source of the control rate."""
+        return self.timestep * self.substeps
+
+    @property
+    def control_rate(self) -> float:
+        """Control steps per second (Hz, 30 for every shipped robot): ``1 / control_dt``."""
+        return 1.0 / self.control_dt
+
     # ------------------------------------------------------------------ loading
     @classmethod
     def load(cls, name_or_path: str | Path) -> "RobotSpec":
@@ -348,8 +358,6 @@ class RobotSpec:
         if self.scale.bodies is not None:
             for b in self.scale.bodies:
                 need_body(b, "[scale] bodies")
-        if abs(self.timestep * self.substeps - 1.0 / 30.0) > 1e-9 and self.raw.get("sim"):
-            pass  # other control rates are allowed; the trainer reads both numbers
 
     # ------------------------------------------------------------------ models
     def build_spec(self, with_targets: bool = True) -> mujoco.MjSpec:

@@ -25,7 +25,7 @@ def load_dataset(path: str | Path, robot: RobotSpec) -> AmpDataset:
         raise SchemaError(f"dataset features {list(ds.layout.names)} are not valid for robot {robot.name}: {e}", p) from None
     if fs.layout != ds.layout:
         raise SchemaError("dataset feature columns do not line up with this motionkit's features (pack it again)", p)
-    control_hz = 1.0 / (robot.timestep * robot.substeps)
+    control_hz = robot.control_rate
     if abs(ds.fps - control_hz) > 1e-6 * control_hz:
         raise SchemaError(f"dataset is at {ds.fps:g} Hz, robot {robot.name} is controlled at {control_hz:g} Hz", p)
     if ds.qpos.shape[1] != robot.model.nq or ds.qvel.shape[1] != robot.model.nv:

@@ -38,7 +38,7 @@ def synthetic_dataset(
     feats = tuple(features) if features is not None else default_features(rb)
     fs = FeatureSpec.build(rb, feats)
     m = rb.model
-    fps = 1.0 / (rb.timestep * rb.substeps)
+    fps = rb.control_rate
     rng = np.random.default_rng(seed)
     q0 = rb.nominal_qpos(m)
     act_q = rb.qpos_indices(rb.actuated_joints)

@@ -143,7 +143,7 @@ class LocomotionEnv:
         self.model, self._sensor = build_model(rb)
         m = self.model
         self.substeps = int(rb.substeps)
-        self.control_dt = rb.timestep * rb.substeps
+        self.control_dt = rb.control_dt
         self.max_episode_steps = int(round(self.cfg.episode_length_s / self.control_dt))
 
         # indices

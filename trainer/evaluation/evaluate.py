@@ -35,7 +35,7 @@ def evaluate_checkpoint(path: str | Path, dataset: str | Path | AmpDataset | Non
     torch.set_num_threads(max(1, policy.cfg.train.torch_threads))
     ds = load_eval_dataset(policy, dataset)
     st = copy.copy(settings) if settings is not None else MetricSettings()
-    st.fps = 1.0 / (policy.robot.timestep * policy.robot.substeps)
+    st.fps = policy.robot.control_rate
     if skills:
         unknown = [s for s in skills if s not in policy.skill_names]
         if unknown:

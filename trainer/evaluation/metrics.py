@@ -1,6 +1,7 @@
 """The paper's evaluation metrics (Piseno et al., IV-C and V; SPEC section 8), pure numpy.
 
-Notation: a policy trajectory has ``T`` control steps at ``fps`` (30 Hz), joint
+Notation: a policy trajectory has ``T`` control steps at ``fps`` (the robot's control rate,
+:attr:`motionkit.robot.RobotSpec.control_rate`: 30 Hz for every shipped robot), joint
 positions ``q_t`` (actuated joints, radians), motor torques ``u_t`` (N m) and
 joint velocities ``qdot_t`` (rad/s); a reference clip has ``R`` frames ``q*_k``
 at ``fps_ref``. Windows are ``n = round(window_s * rate)`` samples long (30
@@ -92,10 +93,10 @@ def _as_clips(q_ref: np.ndarray | Sequence[np.ndarray]) -> list[np.ndarray]:
 def pose_error_per_step(
     q_policy: np.ndarray,
     q_ref: np.ndarray | Sequence[np.ndarray],
-    fps_ref: float = 30.0,
+    fps_ref: float,
     window_s: float = 1.0,
     *,
-    fps: float = 30.0,
+    fps: float,
     mode: str = "wrap",
 ) -> np.ndarray:
     """``(T,)`` min over the reference window of ``||q*_k - q_t||_2`` (see the module docstring).
@@ -124,10 +125,10 @@ def pose_error_per_step(
 def pose_error(
     q_policy: np.ndarray,
     q_ref: np.ndarray | Sequence[np.ndarray],
-    fps_ref: float = 30.0,
+    fps_ref: float,
     window_s: float = 1.0,
     *,
-    fps: float = 30.0,
+    fps: float,
     mode: str = "wrap",
 ) -> float:
     """Eq. 9: mean over t of the windowed minimum joint-space distance (radians). NaN for T = 0."""
@@ -143,7 +144,7 @@ def power(torque: np.ndarray, qvel: np.ndarray) -> np.ndarray:
     return np.einsum("tj,tj->t", np.abs(u), np.abs(v))
 
 
-def energy(torque: np.ndarray, qvel: np.ndarray, fps: float = 30.0, window_s: float = 1.0,
+def energy(torque: np.ndarray, qvel: np.ndarray, fps: float, window_s: float = 1.0,
            edges: str = "truncate") -> float:
     """Eq. 11: mean over t of the energy ``1/fps sum_{t' in W_t} P_t'`` in the window centred at t (J).
 
@@ -250,9 +251,9 @@ def collapse_matrix(
     references: Sequence[np.ndarray | Sequence[np.ndarray]],
     row_skills: Sequence[int] | None = None,
     *,
-    fps_ref: float = 30.0,
+    fps_ref: float,
     window_s: float = 1.0,
-    fps: float = 30.0,
+    fps: float,
     mode: str = "wrap",
 ) -> CollapseResult:
     """Pose errors of every policy skill's motion against every skill's reference, and the verdict.

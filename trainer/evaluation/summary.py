@@ -47,7 +47,7 @@ class MetricSettings:
     pose_exclude_noise: bool = False  # leave the dataset's noise-substituted joints (G1 waist, wrists) out of pose errors
     pose_columns: list[int] | None = None  # actuator-order columns in the pose error (set by evaluate_checkpoint)
     energy_edges: str = "truncate"  # truncate | valid
-    fps: float = 30.0  # control rate (set from the robot)
+    fps: float | None = None  # control rate (Hz): the robot's, set by evaluate_checkpoint
 
 
 def _nan_mean(values: Sequence[float]) -> float:

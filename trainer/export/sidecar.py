@@ -69,7 +69,7 @@ def policy_sidecar(policy: LoadedPolicy, env: LocomotionEnv) -> dict[str, Any]:
             "output": {"name": "action", "shape": ["batch", A], "dtype": "float32",
                        "note": "deterministic action (policy mean), before clipping"},
         },
-        "control": {"rate_hz": 1.0 / dt, "dt_s": dt, "physics_timestep_s": policy.robot.timestep,
+        "control": {"rate_hz": policy.robot.control_rate, "dt_s": dt, "physics_timestep_s": policy.robot.timestep,
                     "substeps": int(policy.robot.substeps)},
         "observation": {
             "dim": env.obs_dim,
