@@ -4,17 +4,23 @@ All functions accept arrays with arbitrary leading dimensions: quaternions
 ``(..., 4)``, rotation matrices ``(..., 3, 3)``, vectors ``(..., 3)``.
 scipy's Rotation uses ``xyzw``; convert with :func:`wxyz_to_xyzw` /
 :func:`xyzw_to_wxyz` at that boundary only.
+
+The quaternion products, normalisation and heading (yaw) functions are those of
+:mod:`motionkit.array_ops` (numpy arrays and torch tensors alike); this module adds the
+numpy-only conversions (Euler angles, matrices, slerp) and accepts lists.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from motionkit import array_ops as _X
+
 _AXES = {"X": 0, "Y": 1, "Z": 2}
 
 
 def normalize(q: np.ndarray) -> np.ndarray:
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return _X.normalize(q if isinstance(q, np.ndarray) else np.asarray(q, dtype=float))
 
 
 def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
@@ -92,17 +98,8 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
+    a, b = np.asarray(a), np.asarray(b)
+    return _X.quat_mul(*np.broadcast_arrays(a, b))
 
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
@@ -143,13 +140,11 @@ def yaw_of_matrix(m: np.ndarray) -> np.ndarray:
 
 
 def yaw_of_quat(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
-    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return _X.yaw_of_quat(np.asarray(q, dtype=float))
 
 
 def yaw_quat(yaw: np.ndarray) -> np.ndarray:
-    yaw = np.asarray(yaw, dtype=float)
-    return np.stack([np.cos(yaw / 2), np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2)], axis=-1)
+    return _X.yaw_quat(np.asarray(yaw, dtype=float))
 
 
 def frame_from_yz(y: np.ndarray, z_hint: np.ndarray) -> np.ndarray:
