@@ -141,12 +141,35 @@ class LocomotionEnv:
 
         rb = self.robot
         self.model, self._sensor = build_model(rb)
-        m = self.model
         self.substeps = int(rb.substeps)
         self.control_dt = rb.control_dt
         self.max_episode_steps = int(round(self.cfg.episode_length_s / self.control_dt))
+        self._init_indices()
+        self.feature_spec = FeatureSpec.build(rb, features if features is not None else default_features(rb))
+        self.amp_history = int(amp_history)
+        self._init_layout()
+        self._init_physics(backend, seed)
+        m, ph = self.model, self.physics
 
-        # indices
+        # domain randomization: per-simulation model fields and draws
+        self.randomizer = None if self.dr is None else DomainRandomizer(
+            self.dr, m, ph, self.arrays.asarray, robot_bodies=self._robot_bodies, root_body=self.root_body,
+            timestep=rb.timestep, control_dt=self.control_dt)
+        self._max_delay = 0 if self.randomizer is None else self.randomizer.max_delay
+        self._delay_depth = self._max_delay // self.substeps + 2
+
+        self._init_state()
+        self.skill_speed = self._skill_speeds() if self.cfg.target_vx_mode == "reference" else None
+        if self.skill_speed is not None:
+            self.skill_speed = self.arrays.asarray(self.skill_speed)
+        self.tracking = self._motion_tracker() if self.cfg.reference_tracking else None  # MT
+        # robot weight m g (N, nominal masses): normalises the energy term of the EC baseline
+        self.robot_weight = float(m.body_mass[self._robot_bodies].sum() * np.linalg.norm(m.opt.gravity))
+
+    # ------------------------------------------------------------------ construction
+    def _init_indices(self) -> None:
+        """Model addresses (actuated joints, root), nominal pose, PD target limits, termination thresholds."""
+        rb, m = self.robot, self.model
         self.joints = tuple(rb.actuated_joints)
         self.num_actions = m.nu
         jids = [m.actuator_trnid[a, 0] for a in range(m.nu)]
@@ -170,11 +193,8 @@ class LocomotionEnv:
         self._robot_bodies = np.array([b for b in range(m.nbody) if m.body_rootid[b] == m.body_rootid[self.root_body]])
         self._dataset_qpos_map: np.ndarray | None = None
 
-        # features
-        self.feature_spec = FeatureSpec.build(rb, features if features is not None else default_features(rb))
-        self.amp_history = int(amp_history)
-
-        # layout
+    def _init_layout(self) -> None:
+        """The observation layout (:class:`ObsLayout`) and the observation widths."""
         H, A = self.cfg.obs_history, self.num_actions
         ori = 3 if self.cfg.base_orientation == "gravity" else 4
         pf = ori + 3 * A
@@ -185,7 +205,10 @@ class LocomotionEnv:
         self.obs_dim, self.value_obs_dim = self.layout.policy_dim, self.layout.value_dim
         self.amp_obs_dim = self.amp_history * self.feature_spec.dim + self.num_skills
 
-        # simulation: the physics backend's live state arrays (numpy on the host or torch on the device)
+    def _init_physics(self, backend: str, seed: int) -> None:
+        """The physics backend's live state arrays (numpy on the host or torch on the device), the array
+        adaptor, and the model constants in the backend's namespace (the same arrays on the mujoco backend)."""
+        rb, m = self.robot, self.model
         self.physics = ph = make_physics(backend, m, self.num_envs, threads=self.cfg.threads,
                                          device=str(self.device), velocities=False,
                                          randomized=self.dr is not None)
@@ -209,15 +232,10 @@ class LocomotionEnv:
         self._skill_choices_x = self.arrays.asarray(self.skill_choices)
         self._sensor = {k: (self.arrays.asarray(v) if isinstance(v, np.ndarray) else v) for k, v in self._sensor.items()}
 
-        # domain randomization: per-simulation model fields and draws
-        self.randomizer = None if self.dr is None else DomainRandomizer(
-            self.dr, m, ph, self.arrays.asarray, robot_bodies=self._robot_bodies, root_body=self.root_body,
-            timestep=rb.timestep, control_dt=self.control_dt)
-        self._max_delay = 0 if self.randomizer is None else self.randomizer.max_delay
-        self._delay_depth = self._max_delay // self.substeps + 2
-
-        # per-env state
-        N = self.num_envs
+    def _init_state(self) -> None:
+        """Per-env state arrays: commands, episode counters, PD targets, histories, feet air time."""
+        xp, ph, N = self.xp, self.physics, self.num_envs
+        H, A, pf, vf = self.layout.history, self.num_actions, self.layout.policy_frame, self.layout.value_frame
         dev, f, i64 = ph.device, ph.dtype, xp.int64
         self.skill = xp.zeros(N, dtype=i64, device=dev)
         self.target_vel = xp.zeros((N, 2), dtype=f, device=dev)
@@ -238,12 +256,6 @@ class LocomotionEnv:
         self.termination_counts = xp.zeros(3, dtype=i64, device=dev)  # height, tilt, contact (cumulative)
         self._rows = xp.arange(N, device=dev)
         self.total_steps = 0
-        self.skill_speed = self._skill_speeds() if self.cfg.target_vx_mode == "reference" else None
-        if self.skill_speed is not None:
-            self.skill_speed = self.arrays.asarray(self.skill_speed)
-        self.tracking = self._motion_tracker() if self.cfg.reference_tracking else None  # MT
-        # robot weight m g (N, nominal masses): normalises the energy term of the EC baseline
-        self.robot_weight = float(m.body_mass[self._robot_bodies].sum() * np.linalg.norm(m.opt.gravity))
 
     # ------------------------------------------------------------------ public
     @property
@@ -315,13 +327,12 @@ class LocomotionEnv:
         """``(N, 2)`` bool: whether the left and right foot touch the ground (host copy)."""
         return self.arrays.host(self._sensordata[:, self._sensor["contact_feet"]] > 0)
 
-    def step(self, actions: torch.Tensor | np.ndarray):
-        """One control step of every environment (see the module docstring)."""
-        xp = self.xp
+    def _apply_actions(self, actions: torch.Tensor | np.ndarray) -> Any:
+        """Clip the raw actions, low-pass the PD target; returns ``||a_t - a_{t-1}||^2`` ``(N,)``."""
+        xp, cfg = self.xp, self.cfg
         a = self.arrays.actions(actions)
         if tuple(a.shape) != (self.num_envs, self.num_actions):
             raise ValueError(f"actions must be ({self.num_envs}, {self.num_actions}), got {tuple(a.shape)}")
-        cfg = self.cfg
         a = xp.clip(a, -cfg.action_clip, cfg.action_clip)
         finite = xp.all(xp.isfinite(a), axis=1)
         if not bool(xp.all(finite)):
@@ -331,7 +342,34 @@ class LocomotionEnv:
         self.target = xp.clip(alpha * raw_target + (1.0 - alpha) * self.target, self.ctrl_lo, self.ctrl_hi)
         action_rate = ((a - self.prev_action) ** 2).sum(1)
         self.prev_action = a
+        return action_rate
 
+    def _touchdowns(self) -> tuple[Any, Any]:
+        """Feet contact at the reached state and the feet air times: ``(any foot down (N,), air time at this
+        step's touchdowns (N, 2), 0 for a foot that did not touch down)``."""
+        xp = self.xp
+        foot_down = self._sensordata[:, self._sensor["contact_feet"]] > 0
+        self.feet_air_time = self.feet_air_time + self.control_dt
+        touchdown = foot_down & ~self._feet_down
+        air_at_touchdown = xp.where(touchdown, self.feet_air_time, xp.zeros_like(self.feet_air_time))
+        self.feet_air_time = xp.where(foot_down, xp.zeros_like(self.feet_air_time), self.feet_air_time)
+        self._feet_down = foot_down
+        return xp.any(foot_down, axis=1), air_at_touchdown
+
+    def _end_episodes(self, info: dict[str, Any], dones: Any, timeouts: Any) -> None:
+        """Statistics of the episodes that ended into ``info``, then reset those envs."""
+        done_ids = self._ids(dones)
+        info["episode_length"] = self.arrays.host(self.episode_step[done_ids])
+        info["episode_return"] = self.arrays.host(self.episode_return[done_ids])
+        info["episode_skill"] = self.arrays.host(self.skill[done_ids])
+        info["episode_timeout"] = self.arrays.host(timeouts[done_ids])
+        if len(done_ids):
+            self._reset_envs(done_ids)
+
+    def step(self, actions: torch.Tensor | np.ndarray):
+        """One control step of every environment (see the module docstring)."""
+        xp, cfg = self.xp, self.cfg
+        action_rate = self._apply_actions(actions)
         if self.randomizer is not None:
             self._apply_pushes()
         self._simulate()
@@ -351,15 +389,7 @@ class LocomotionEnv:
         v_local_xy = v_heading[:, :2]
         velocity_error = xp.linalg.vector_norm(self.target_vel - v_local_xy, axis=1)
         task = task_reward(velocity_error)
-        sd = self._sensordata
-        foot_down = sd[:, self._sensor["contact_feet"]] > 0
-        feet_contact = xp.any(foot_down, axis=1)
-        # air time of each foot, and its value at the step the foot touches down (0 elsewhere)
-        self.feet_air_time = self.feet_air_time + self.control_dt
-        touchdown = foot_down & ~self._feet_down
-        air_at_touchdown = xp.where(touchdown, self.feet_air_time, xp.zeros_like(self.feet_air_time))
-        self.feet_air_time = xp.where(foot_down, xp.zeros_like(self.feet_air_time), self.feet_air_time)
-        self._feet_down = foot_down
+        feet_contact, air_at_touchdown = self._touchdowns()
         tracking = None
         if self.tracking is not None:
             self.tracking.advance()
@@ -390,13 +420,7 @@ class LocomotionEnv:
             info["tracking"] = {k: self.arrays.torch(v) for k, v in tracking.items()}
         if timeouts.any():
             info["terminal_value_obs"] = self.arrays.torch(self._value_obs())
-        done_ids = self._ids(dones)
-        info["episode_length"] = self.arrays.host(self.episode_step[done_ids])
-        info["episode_return"] = self.arrays.host(self.episode_return[done_ids])
-        info["episode_skill"] = self.arrays.host(self.skill[done_ids])
-        info["episode_timeout"] = self.arrays.host(timeouts[done_ids])
-        if len(done_ids):
-            self._reset_envs(done_ids)
+        self._end_episodes(info, dones, timeouts)
         return (
             self.arrays.torch(self._policy_obs()),
             self.arrays.torch(self._value_obs()),
