@@ -619,14 +619,7 @@ def rollout_stats(
     reset state first) is written there as a rerun recording (:mod:`trainer.evaluation.record`).
     """
     ck = checkpoint.load(checkpoint_path)
-    cfg = TrainConfig.from_dict(ck["config"], "checkpoint")
-    cfg.env.num_envs = num_envs
-    cfg.env.rsi_prob = rsi_prob
-    cfg.train.seed = seed
-    cfg.train.device = "cpu"
-    tr = Trainer(cfg, dataset, ck["robot"])
-    tr.ppo.load_state_dict(ck["ppo"])
-    tr.amp.load_state_dict(ck["amp"])
+    tr = _checked_trainer(ck, dataset, num_envs=num_envs, rsi_prob=rsi_prob, seed=seed)
     env, ac = tr.env, tr.actor_critic
     if skill is not None:
         names = list(ck["skill_names"])
@@ -646,6 +639,39 @@ def rollout_stats(
     names = tr.ds.skill_names
     acc = {s: {"episodes": 0, "falls": 0, "running": 0, "lengths": [], "vx": [], "vx_target": [], "task": [],
                "style": []} for s in range(len(names))}
+    _run_policy_check(tr, acc, steps, deterministic, recorder)
+    total = {k: sum((acc[s][k] for s in acc), [] if isinstance(acc[0][k], list) else 0) for k in acc[0]}
+    out = {"iteration": ck["iteration"], "skills": {names[s]: _check_summary(acc[s]) for s in acc},
+           "all": _check_summary(total)}
+    if recorder is not None and rrd is not None:
+        out["rrd"] = str(recorder.write(rrd, force=force))
+        out["rrd_frames"] = recorder.num_frames
+    if recorder is not None and png is not None:
+        out["png"] = str(recorder.write_png(png, every=png_every, force=force,
+                                            title=f"{env.robot.name}, iteration {ck['iteration']}, env 0"))
+    return out
+
+
+def _checked_trainer(ck: dict[str, Any], dataset: str | Path, *, num_envs: int, rsi_prob: float,
+                     seed: int) -> Trainer:
+    """An in-memory Trainer of the checkpoint's configuration (its env, reward table and discriminator), on the
+    CPU, with the checkpoint's networks."""
+    cfg = TrainConfig.from_dict(ck["config"], "checkpoint")
+    cfg.env.num_envs = num_envs
+    cfg.env.rsi_prob = rsi_prob
+    cfg.train.seed = seed
+    cfg.train.device = "cpu"
+    tr = Trainer(cfg, dataset, ck["robot"])
+    tr.ppo.load_state_dict(ck["ppo"])
+    tr.amp.load_state_dict(ck["amp"])
+    return tr
+
+
+def _run_policy_check(tr: Trainer, acc: dict[int, dict[str, Any]], steps: int, deterministic: bool,
+                      recorder: Any) -> None:
+    """``steps`` control steps of the policy; per skill (of each step's command) the velocities, targets,
+    task and style rewards of every step, and the finished and (at the end) running episodes into ``acc``."""
+    env, ac = tr.env, tr.actor_critic
     act = ac.act_inference if deterministic else (lambda obs: ac.distribution(obs).sample())
     commands = []  # the command of each step, read before it
 
@@ -676,28 +702,19 @@ def rollout_stats(
         acc[int(skill[i])]["lengths"].append(int(env.episode_step[i]))
         acc[int(skill[i])]["running"] += 1
 
-    def summary(d: dict[str, Any]) -> dict[str, float]:
-        n_ep = d["episodes"] + 0
-        return {
-            "episodes": n_ep,
-            "mean_episode_length": float(np.mean(d["lengths"])) if d["lengths"] else float("nan"),
-            # falls among all episodes, the ones still running at the end included: finished episodes alone
-            # are mostly falls when the rollout is shorter than an episode (time-outs come only at its end)
-            "fall_rate": d["falls"] / (n_ep + d["running"]) if n_ep + d["running"] else float("nan"),
-            "running": d["running"],
-            "vx": float(np.mean(d["vx"])) if d["vx"] else float("nan"),
-            "vx_target": float(np.mean(d["vx_target"])) if d["vx_target"] else float("nan"),
-            "task_reward": float(np.mean(d["task"])) if d["task"] else float("nan"),
-            "style_reward": float(np.mean(d["style"])) if d["style"] else float("nan"),
-        }
 
-    total = {k: sum((acc[s][k] for s in acc), [] if isinstance(acc[0][k], list) else 0) for k in acc[0]}
-    out = {"iteration": ck["iteration"], "skills": {names[s]: summary(acc[s]) for s in acc},
-           "all": summary(total)}
-    if recorder is not None and rrd is not None:
-        out["rrd"] = str(recorder.write(rrd, force=force))
-        out["rrd_frames"] = recorder.num_frames
-    if recorder is not None and png is not None:
-        out["png"] = str(recorder.write_png(png, every=png_every, force=force,
-                                            title=f"{env.robot.name}, iteration {ck['iteration']}, env 0"))
-    return out
+def _check_summary(d: dict[str, Any]) -> dict[str, float]:
+    """One skill's (or all skills') policy-check numbers from its accumulated lists and counts."""
+    n_ep = d["episodes"] + 0
+    return {
+        "episodes": n_ep,
+        "mean_episode_length": float(np.mean(d["lengths"])) if d["lengths"] else float("nan"),
+        # falls among all episodes, the ones still running at the end included: finished episodes alone
+        # are mostly falls when the rollout is shorter than an episode (time-outs come only at its end)
+        "fall_rate": d["falls"] / (n_ep + d["running"]) if n_ep + d["running"] else float("nan"),
+        "running": d["running"],
+        "vx": float(np.mean(d["vx"])) if d["vx"] else float("nan"),
+        "vx_target": float(np.mean(d["vx_target"])) if d["vx_target"] else float("nan"),
+        "task_reward": float(np.mean(d["task"])) if d["task"] else float("nan"),
+        "style_reward": float(np.mean(d["style"])) if d["style"] else float("nan"),
+    }
