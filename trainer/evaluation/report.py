@@ -125,8 +125,8 @@ def _render_comparison(res: dict[str, Any], methods: list[dict[str, Any]]) -> st
 
 
 def _render_method(res: dict[str, Any]) -> str:
+    """One method's report: its checkpoints, Tables II and III, per-skill episodes, gait, mode collapse."""
     summ, runs = res["summary"], res["runs"]
-    skills = res["evaluated_skills"]
     n = summ["runs"]
     label = f"mean ± std over {n} runs" if n > 1 else "1 run"
     lines = [f"# Evaluation: {res['robot']} ({label})", ""]
@@ -135,101 +135,116 @@ def _render_method(res: dict[str, Any]) -> str:
               f"{runs[0]['episodes_per_skill']} episodes per skill, max {runs[0]['sim']['max_episode_steps']} steps "
               f"(eval seed {runs[0]['eval_seed']}); pose error in rad (window {runs[0]['settings']['window_s']:g} s, "
               f"{runs[0]['settings']['pose_mode']}), energy in J (Eq. 11), velocity RMSE in m/s.", ""]
+    lines += _table2(res, "Table II: pose error, energy, target-velocity RMSE (Sim, successful episodes)", None)
+    lines += _table2(res, "Same metrics over all episodes (Sim)", "all_episodes")
+    lines += _table3(res)
+    lines += _skill_episodes(res)
+    lines += _gait_table(res)
+    lines += _collapse_table(res)
+    return "\n".join(lines)
 
-    def table2(title: str, key: str | None) -> None:
-        lines.append(f"## {title}")
-        lines.append("")
-        head = ["robot"] + [f"{lab} {_abbrev(s)}" for lab in ("pose error", "energy", "velocity RMSE") for s in skills]
-        lines.append("| " + " | ".join(head) + " |")
-        lines.append("|" + "---|" * len(head))
-        src = summ["sim"]["skills"]
-        row = [res["robot"]]
-        for m in TABLE2_METRICS:
-            for s in skills:
-                stat = src[s][m] if key is None else src[s][key][m]
-                txt = _fmt(stat, DIGITS[m])
-                if 0 < stat["n"] < n:  # defined in some runs only (no successful episode in the others)
-                    txt += f" (n={stat['n']})"
-                row.append(txt)
-        lines.append("| " + " | ".join(row) + " |")
-        if key is None:  # the paper's row for this robot (Table II, 5 seeds), where it has one
-            from trainer.paper_results import table2_row
 
-            ref = [table2_row(res["robot"], m, s) for m in TABLE2_METRICS for s in skills]
-            if any(v is not None for v in ref):
-                lines.append("| " + " | ".join([f"paper ({res['robot']}, 5 seeds)"] + [
-                    "–" if v is None else (f"{v:.0f}" if m == "energy" else f"{v:.2f}")
-                    for v, m in zip(ref, [m for m in TABLE2_METRICS for _ in skills])]) + " |")
-        lines.append("")
+def _row(cells: list[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
 
-    table2("Table II: pose error, energy, target-velocity RMSE (Sim, successful episodes)", None)
-    table2("Same metrics over all episodes (Sim)", "all_episodes")
 
-    lines.append("## Table III: success rate (episode survives the time limit)")
-    lines.append("")
-    head = ["policy", "Sim"] + (["Sim-DR"] if summ["sim_dr"] is not None else [])
-    lines.append("| " + " | ".join(head) + " |")
-    lines.append("|" + "---|" * len(head))
+def _header(cells: list[str]) -> list[str]:
+    return [_row(cells), "|" + "---|" * len(cells)]
+
+
+def _table2(res: dict[str, Any], title: str, key: str | None) -> list[str]:
+    """Table II (pose error, energy, velocity RMSE per skill), with the paper's row when it has one."""
+    summ, skills, n = res["summary"], res["evaluated_skills"], res["summary"]["runs"]
+    lines = [f"## {title}", ""]
+    lines += _header(["robot"] + [f"{lab} {_abbrev(s)}" for lab in ("pose error", "energy", "velocity RMSE")
+                                  for s in skills])
+    src = summ["sim"]["skills"]
+    row = [res["robot"]]
+    for m in TABLE2_METRICS:
+        for s in skills:
+            stat = src[s][m] if key is None else src[s][key][m]
+            txt = _fmt(stat, DIGITS[m])
+            if 0 < stat["n"] < n:  # defined in some runs only (no successful episode in the others)
+                txt += f" (n={stat['n']})"
+            row.append(txt)
+    lines.append(_row(row))
+    if key is None:  # the paper's row for this robot (Table II, 5 seeds), where it has one
+        from trainer.paper_results import table2_row
+
+        ref = [table2_row(res["robot"], m, s) for m in TABLE2_METRICS for s in skills]
+        if any(v is not None for v in ref):
+            lines.append(_row([f"paper ({res['robot']}, 5 seeds)"] + [
+                "–" if v is None else (f"{v:.0f}" if m == "energy" else f"{v:.2f}")
+                for v, m in zip(ref, [m for m in TABLE2_METRICS for _ in skills])]))
+    return lines + [""]
+
+
+def _table3(res: dict[str, Any]) -> list[str]:
+    """Table III: success rates in Sim (and Sim-DR), with the paper's row for the mode."""
+    from trainer.paper_results import TABLE3
+
+    summ, runs = res["summary"], res["runs"]
+    lines = ["## Table III: success rate (episode survives the time limit)", ""]
+    lines += _header(["policy", "Sim"] + (["Sim-DR"] if summ["sim_dr"] is not None else []))
     row = [f"{res['robot']} ({runs[0]['mode']})", _fmt(summ["sim"]["all"]["success_rate"], 2)]
     if summ["sim_dr"] is not None:
         row.append(_fmt(summ["sim_dr"]["all"]["success_rate"], 2))
-    lines.append("| " + " | ".join(row) + " |")
-    from trainer.paper_results import TABLE3
-
+    lines.append(_row(row))
     if runs[0]["mode"] in TABLE3:
         sim, sim_dr = TABLE3[runs[0]["mode"]]
-        lines.append("| " + " | ".join([f"paper ({runs[0]['mode']})", f"{sim:.2f}"]
-                                       + ([f"{sim_dr:.2f}"] if summ["sim_dr"] is not None else [])) + " |")
-    lines.append("")
+        lines.append(_row([f"paper ({runs[0]['mode']})", f"{sim:.2f}"]
+                          + ([f"{sim_dr:.2f}"] if summ["sim_dr"] is not None else [])))
+    return lines + [""]
 
-    lines.append("## Per skill: success rate and mean episode length (steps)")
-    lines.append("")
-    head = ["skill", "success Sim", "length Sim"] + (["success Sim-DR", "length Sim-DR"]
-                                                     if summ["sim_dr"] is not None else [])
-    lines.append("| " + " | ".join(head) + " |")
-    lines.append("|" + "---|" * len(head))
-    for s in skills:
+
+def _skill_episodes(res: dict[str, Any]) -> list[str]:
+    """Per skill: success rate and mean episode length in each setting."""
+    summ = res["summary"]
+    lines = ["## Per skill: success rate and mean episode length (steps)", ""]
+    lines += _header(["skill", "success Sim", "length Sim"] + (["success Sim-DR", "length Sim-DR"]
+                                                               if summ["sim_dr"] is not None else []))
+    for s in res["evaluated_skills"]:
         row = [s]
         for setting in ("sim", "sim_dr"):
             if summ[setting] is None:
                 continue
             row += [_fmt(summ[setting]["skills"][s]["success_rate"], 2),
                     _fmt(summ[setting]["skills"][s]["mean_episode_length"], 1)]
-        lines.append("| " + " | ".join(row) + " |")
-    lines.append("")
+        lines.append(_row(row))
+    return lines + [""]
 
+
+def _gait_table(res: dict[str, Any]) -> list[str]:
+    """Gait of the policy (Sim, all episodes after their first second) beside the skill's reference clips."""
+    summ = res["summary"]
     ref_gait = summ.get("reference_gait") or {}
-    lines.append("## Gait (Sim, all episodes after their first second): policy vs the skill's reference clips")
-    lines.append("")
-    lines.append("Cadence in touchdowns a minute, stance and swing in s (complete phases), double support and "
-                 "flight as shares of the time; reference: the reference states, a foot down within [gait] contact_height of the floor (physical contact, as the policy's sensors), steps counted once a sole rose [gait] step_clearance.")
-    lines.append("")
-    head = ["skill"] + [f"{m} {who}" for m in GAIT_METRICS for who in ("policy", "ref")]
-    lines.append("| " + " | ".join(head) + " |")
-    lines.append("|" + "---|" * len(head))
-    for s_name in skills:
+    lines = ["## Gait (Sim, all episodes after their first second): policy vs the skill's reference clips", "",
+             "Cadence in touchdowns a minute, stance and swing in s (complete phases), double support and "
+             "flight as shares of the time; reference: the reference states, a foot down within [gait] contact_height of the floor (physical contact, as the policy's sensors), steps counted once a sole rose [gait] step_clearance.",
+             ""]
+    lines += _header(["skill"] + [f"{m} {who}" for m in GAIT_METRICS for who in ("policy", "ref")])
+    for s_name in res["evaluated_skills"]:
         g = summ["sim"]["skills"][s_name].get("gait", {})
         row = [s_name]
         for m in GAIT_METRICS:
             digits = 0 if m == "cadence" else 2
             row.append(_fmt(g[m], digits) if m in g else "-")
-            rv = ref_gait.get(s_name, {}).get(m)
-            row.append(_fmt(rv, digits))
-        lines.append("| " + " | ".join(row) + " |")
-    lines.append("")
+            row.append(_fmt(ref_gait.get(s_name, {}).get(m), digits))
+        lines.append(_row(row))
+    return lines + [""]
 
-    col = summ["collapse"]
-    names = res["skill_names"]
-    lines.append("## Mode collapse (Fig. 5): pose error of each skill's policy motion vs each reference")
-    lines.append("")
-    lines.append("| policy \\ reference | " + " | ".join(names) + " |")
-    lines.append("|" + "---|" * (len(names) + 1))
+
+def _collapse_table(res: dict[str, Any]) -> list[str]:
+    """The mode-collapse matrix (Fig. 5), each row's minimum in bold, and the verdict."""
+    col, names, n = res["summary"]["collapse"], res["skill_names"], res["summary"]["runs"]
+    lines = ["## Mode collapse (Fig. 5): pose error of each skill's policy motion vs each reference", ""]
+    lines += ["| policy \\ reference | " + " | ".join(names) + " |", "|" + "---|" * (len(names) + 1)]
     for i, s in enumerate(col["row_skills"]):
         vals = col["matrix"][i]
         finite = [v for v in vals if v is not None and math.isfinite(v)]
         lo = min(finite) if finite else None
         cells = []
-        for j, v in enumerate(vals):
+        for v in vals:
             txt = _fmt(v, 3)
             if lo is not None and v is not None and math.isfinite(v) and v <= lo:
                 txt = f"**{txt}**"
@@ -242,8 +257,7 @@ def _render_method(res: dict[str, Any]) -> str:
         " is closer to another skill's reference than to its own"
     lines.append(f"Verdict ({'mean matrix' if n > 1 else 'this run'}): {verdict}."
                  + (f" Runs without collapse: {col['runs_ok']} of {n}." if n > 1 else ""))
-    lines.append("")
-    return "\n".join(lines)
+    return lines + [""]
 
 
 def plot_collapse(res: dict[str, Any], path: str | Path, force: bool = False) -> Path:
