@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: setup
-	OMP_NUM_THREADS=1 $(BIN)/python -m motionkit.demo
+	OMP_NUM_THREADS=1 $(BIN)/python -m trainer.demo
 
 test: setup
 	OMP_NUM_THREADS=1 MUJOCO_GL=egl $(BIN)/python -m pytest -q

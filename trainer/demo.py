@@ -9,7 +9,8 @@
 6. trainer eval of that run: the paper's metrics table and the mode-collapse matrix
 7. trainer export of the policy to ONNX, checked against torch with onnxruntime -> runs/demo_bhl/policy.onnx
 
-Each stage is the command a user would type. The demo owns processed/ and
+It lives in the trainer package (which builds on motionkit) because the data toolkit must not import
+the trainer. Each stage is the command a user would type. The demo owns processed/ and
 runs/demo_bhl/: it redoes their contents on every run.
 """
 
@@ -19,6 +20,7 @@ import shutil
 import sys
 
 from motionkit import cli
+from trainer import cli as trainer_cli
 from motionkit.paths import PROJECT_ROOT, processed_dir, raw_mocap_dir
 
 
@@ -32,7 +34,6 @@ def _stage(title: str, argv: list[str], allow_fail: bool = False) -> int:
 
 
 def _trainer(title: str, argv: list[str]) -> None:
-    from trainer import cli as trainer_cli
 
     print(f"\n== {title}\n$ trainer {' '.join(argv)}", flush=True)
     rc = trainer_cli.main(argv)
