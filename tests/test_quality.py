@@ -1,4 +1,4 @@
-"""Quality metrics on synthetic clips with known defects (motionkit/quality.py, docs/quality.md)."""
+"""Quality metrics on synthetic clips with known defects (motionkit/quality/, docs/quality.md)."""
 
 from __future__ import annotations
 
