@@ -316,7 +316,7 @@ def test_thresholds_defaults_and_user_file(tmp_path):
     with pytest.raises(ConfigError, match="unknown threshold tables"):
         Thresholds.load(f)
     f.write_text("[penetration]\nmax_depth = 'x'\n")
-    with pytest.raises(ConfigError, match="must be a number"):
+    with pytest.raises(ConfigError, match="penetration.max_depth: expected a number"):  # motionkit.typed_config
         Thresholds.load(f)
     f.write_text("[penetration\n")
     with pytest.raises(ConfigError, match="invalid TOML"):

@@ -10,9 +10,10 @@ from pathlib import Path
 from typing import Any
 
 from motionkit.errors import ConfigError
+from motionkit.typed_config import coerce, read_toml
 
 # [table] -> key -> type; the Thresholds field is "<table>_<key>".
-_THRESHOLD_KEYS: dict[str, dict[str, type]] = {
+_THRESHOLD_KEYS: dict[str, dict[str, Any]] = {
     "penetration": {"max_depth": float, "tolerance": float},
     "skating": {"max_p95": float},
     "self_collision": {"max_depth": float, "tolerance": float, "ignore_nominal_contacts": bool},
@@ -21,7 +22,7 @@ _THRESHOLD_KEYS: dict[str, dict[str, type]] = {
     "ik": {"max_residual_mean": float, "max_constraint_residual": float},
     "consistency": {"max_error": float},
     "clip": {"min_duration": float},
-    "locomotion": {"skills": list, "min_speed": float},
+    "locomotion": {"skills": tuple[str, ...], "min_speed": float},
 }
 
 
@@ -52,7 +53,7 @@ class Thresholds:
     def default(cls) -> "Thresholds":
         """The packaged defaults (``motionkit/config/quality.toml``)."""
         ref = resources.files("motionkit").joinpath("config/quality.toml")
-        return cls._from_tables({}, _parse_toml(ref.read_text(), Path(str(ref))), Path(str(ref)), complete=True)
+        return cls._from_tables({}, tomllib.loads(ref.read_text()), Path(str(ref)), complete=True)
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "Thresholds":
@@ -63,7 +64,7 @@ class Thresholds:
         path = Path(path)
         if not path.is_file():
             raise ConfigError("thresholds file not found", path)
-        tables = _parse_toml(path.read_text(), path)
+        tables = read_toml(path)
         return cls._from_tables(base.to_dict(), tables, path, complete=False)
 
     @classmethod
@@ -80,7 +81,7 @@ class Thresholds:
             if bad:
                 raise ConfigError(f"[{table}]: unknown keys {bad} (known: {', '.join(known)})", path)
             for key, value in kv.items():
-                values[f"{table}_{key}"] = _coerce(value, known[key], f"[{table}] {key}", path)
+                values[f"{table}_{key}"] = _coerce(value, known[key], f"{table}.{key}", path)
         missing = [f.name for f in fields(cls) if f.name not in values]
         if missing and complete:
             raise ConfigError(f"missing threshold keys {missing}", path)
@@ -91,26 +92,9 @@ class Thresholds:
         return {t: {k: getattr(self, f"{t}_{k}") for k in keys} for t, keys in _THRESHOLD_KEYS.items()}
 
 
-def _parse_toml(text: str, path: Path) -> dict:
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"invalid TOML: {e}", path) from None
-
-
-def _coerce(value: Any, kind: type, what: str, path: Path) -> Any:
-    if kind is list:
-        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-            raise ConfigError(f"{what} must be a list of strings, got {value!r}", path)
-        return tuple(value)
-    if kind is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{what} must be true or false, got {value!r}", path)
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{what} must be a number, got {value!r}", path)
-    if kind is int and (not float(value).is_integer()):
-        raise ConfigError(f"{what} must be a whole number, got {value!r}", path)
-    if not math.isfinite(value) or value < 0:
-        raise ConfigError(f"{what} must be finite and >= 0, got {value!r}", path)
-    return int(value) if kind is int else float(value)
+def _coerce(value: Any, kind: Any, key: str, path: Path) -> Any:
+    """The typed reader's check of ``value``, and every limit a finite number >= 0."""
+    v = coerce(value, kind, key, path)
+    if kind in (int, float) and (not math.isfinite(v) or v < 0):
+        raise ConfigError(f"{key} must be finite and >= 0, got {value!r}", path)
+    return v
