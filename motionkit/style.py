@@ -113,7 +113,7 @@ def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _swing_stats(height: np.ndarray, swing: np.ndarray) -> tuple[float | None, float | None]:
     """(median height over swing frames, median over swings of each swing's peak height)."""
-    from motionkit.quality import runs
+    from motionkit.quality.gait import runs
 
     if not swing.any():
         return None, None

@@ -100,11 +100,12 @@ def ship(run: str | Path, out: str | Path, *, dataset: str | Path | None = None,
         from trainer.evaluation.schedule import schedule_outputs
 
         schedule_outputs(out, schedule, out / "eval", force=True)
-    from trainer.cli import main as trainer_main
+    from trainer.fit import rollout_stats
 
-    walk = ["--skill", "walk"] if "walk" in ds.skill_names else []
-    code = trainer_main(["rollout", str(out), str(ds_dst), "--envs", "1", "--steps", str(rollout_steps), *walk,
-                         "--png", str(out / "rollout.png"), "--rrd", str(out / "rollout.rrd"), "--force"])
-    if code != 0:
-        raise MotionkitError("the rollout of the packaged policy failed", out)
+    # what `trainer rollout OUT DATASET --envs 1 --steps N [--skill walk] --png --rrd --force` writes
+    st = rollout_stats(out, ds_dst, num_envs=1, steps=rollout_steps, seed=123, rrd=out / "rollout.rrd",
+                       png=out / "rollout.png", force=True, skill="walk" if "walk" in ds.skill_names else None)
+    a = st["all"]
+    print(f"rollout of the packaged policy: {a['episodes']} ended + {a['running']} running, fall rate "
+          f"{a['fall_rate']:.2f}, vx {a['vx']:.2f} m/s (target {a['vx_target']:.2f}); {out / 'rollout.png'}")
     return out
