@@ -3,12 +3,13 @@
 One iteration (Piseno et al., II-C, IV-C; Peng et al. 2021)::
 
     rollout   T = ppo.num_steps_per_env control steps of all N envs with the
-              current policy; the env returns the task reward and the AMP window
-              o^D of every transition (the state the step reached, before resets)
+              current policy; the env returns the raw measurements (velocity error,
+              contacts, power, ...) the reward table weighs, and the AMP window o^D
+              of every transition (the state the step reached, before resets)
     style     r_style = max(1 - 0.25 (D(o^D, e) - 1)^2, 0) of the whole rollout
               in one batch with the discriminator as it was during the rollout;
-              reward r = w_style r_style + w_task r_task (2 and 1)
-              [+ alive_bonus - w_energy sum|tau qdot| / (m g) when set]
+              reward r = the [reward] table's step reward + w_style r_style
+              (the paper: 2 r_style + r_task; trainer.rewards.table)
     replay    the rollout's windows go into the discriminator's replay buffer
     D update  disc_updates steps on disc_batch_size reference windows (balanced
               over skills, from the dataset) vs replayed policy windows
@@ -30,13 +31,12 @@ the same build and thread count the result equals the uninterrupted run's
 checkpointed). A non-finite physics state or loss stops the run with an error
 naming the iteration; the last good checkpoint is kept.
 
-``train.reward = "ec"`` (``--config ec``) is the energy-consumption baseline of
-Fu et al. (SPEC 7): the same loop with r = w_task r_task + alive_bonus -
-w_energy sum|tau qdot| / (m g), no style reward and no discriminator updates
-(:mod:`trainer.rewards`). ``train.reward = "mt"`` (``--config mt``, with
-``env.reference_tracking``) is the motion-tracking baseline: r = sum_k w_k
-exp(-rho_k e_k) against each env's phase-indexed reference clip (the next
-step's reference joints are in the observation), likewise without style/D.
+The reward is the configuration's ``[reward]`` table (:mod:`trainer.rewards`): the paper's AMP table
+(``paper.toml``: 2 r_style + r_task), the energy-consumption baseline of Fu et al. (``--config ec``:
+r_task + alive - w P / (m g), no style term, so no discriminator updates) or the motion-tracking baseline
+(``--config mt``, with ``env.reference_tracking``: sum_k w_k exp(-rho_k e_k) against each env's
+phase-indexed reference clip, likewise without style). One loop for all three; the log has the reward's
+breakdown (``<group>_reward``) and its total.
 """
 
 from __future__ import annotations
