@@ -19,7 +19,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import mujoco
 import numpy as np
@@ -147,33 +147,12 @@ def write_contact_sheet(
         ax.imshow(img)
         ax.set_title(f"t = {t * dt:.1f} s", fontsize=8)
         ax.axis("off")
-    time = np.arange(T) * dt
     row = rows
     if contacts is not None:
-        c = np.asarray(contacts, dtype=bool).reshape(T, -1)
-        ax = fig.add_subplot(grid[row, :])
-        for f in range(c.shape[1]):
-            on = np.flatnonzero(np.diff(np.concatenate([[0], c[:, f].astype(int), [0]])) == 1)
-            off = np.flatnonzero(np.diff(np.concatenate([[0], c[:, f].astype(int), [0]])) == -1)
-            ax.broken_barh([(a * dt, (b - a) * dt) for a, b in zip(on, off)], (f - 0.4, 0.8),
-                           color=("tab:blue", "tab:orange", "tab:green", "tab:red")[f % 4])
-        ax.set_yticks(range(c.shape[1]), [foot_names[f] if f < len(foot_names) else str(f) for f in range(c.shape[1])])
-        ax.set_xlim(0, T * dt)
-        ax.set_ylabel("stance", fontsize=8)
-        ax.tick_params(labelsize=8)
-        ax.grid(axis="x", alpha=0.3)
+        _stance_panel(fig.add_subplot(grid[row, :]), contacts, foot_names, T, dt)
         row += 1
     if velocity is not None:
-        ax = fig.add_subplot(grid[row, :])
-        ax.plot(time, velocity, label="base vx", lw=1.2)
-        if target_velocity is not None:
-            ax.plot(time, target_velocity, "k--", label="target", lw=1.0)
-        ax.set_xlim(0, T * dt)
-        ax.set_xlabel("time [s]", fontsize=8)
-        ax.set_ylabel("m/s", fontsize=8)
-        ax.tick_params(labelsize=8)
-        ax.legend(fontsize=7, loc="upper right")
-        ax.grid(alpha=0.3)
+        _velocity_panel(fig.add_subplot(grid[row, :]), velocity, target_velocity, T, dt)
     if title:
         fig.suptitle(title, fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -181,3 +160,32 @@ def write_contact_sheet(
         fig.savefig(tmp, format="png", dpi=90, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def _stance_panel(ax: Any, contacts: np.ndarray, foot_names: Sequence[str], T: int, dt: float) -> None:
+    """The gait diagram: a bar per foot while it is in contact."""
+    c = np.asarray(contacts, dtype=bool).reshape(T, -1)
+    for f in range(c.shape[1]):
+        on = np.flatnonzero(np.diff(np.concatenate([[0], c[:, f].astype(int), [0]])) == 1)
+        off = np.flatnonzero(np.diff(np.concatenate([[0], c[:, f].astype(int), [0]])) == -1)
+        ax.broken_barh([(a * dt, (b - a) * dt) for a, b in zip(on, off)], (f - 0.4, 0.8),
+                       color=("tab:blue", "tab:orange", "tab:green", "tab:red")[f % 4])
+    ax.set_yticks(range(c.shape[1]), [foot_names[f] if f < len(foot_names) else str(f) for f in range(c.shape[1])])
+    ax.set_xlim(0, T * dt)
+    ax.set_ylabel("stance", fontsize=8)
+    ax.tick_params(labelsize=8)
+    ax.grid(axis="x", alpha=0.3)
+
+
+def _velocity_panel(ax: Any, velocity: np.ndarray, target_velocity: np.ndarray | None, T: int, dt: float) -> None:
+    """Forward base velocity (and its target) over time."""
+    time = np.arange(T) * dt
+    ax.plot(time, velocity, label="base vx", lw=1.2)
+    if target_velocity is not None:
+        ax.plot(time, target_velocity, "k--", label="target", lw=1.0)
+    ax.set_xlim(0, T * dt)
+    ax.set_xlabel("time [s]", fontsize=8)
+    ax.set_ylabel("m/s", fontsize=8)
+    ax.tick_params(labelsize=8)
+    ax.legend(fontsize=7, loc="upper right")
+    ax.grid(alpha=0.3)
