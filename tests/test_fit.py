@@ -99,6 +99,9 @@ def test_fit_resume_equals_uninterrupted_run(data, capsys):
     # resume may extend the run, not change how it trains
     assert main(["fit", ds, "--robot", "bhl", "--resume", "--set", "ppo.gamma=0.5", "--out", str(part)]) == 2
     assert "cannot change in a resumed run" in capsys.readouterr().err
+    for change in ("reward.task.weight=0.5", "train.w_style=3"):  # a reward table key, and its pre-[reward] name
+        assert main(["fit", ds, "--robot", "bhl", "--resume", "--set", change, "--out", str(part)]) == 2
+        assert "cannot change in a resumed run" in capsys.readouterr().err
 
 
 def test_bad_datasets_are_refused(data, tmp_path, capsys):

@@ -256,7 +256,7 @@ def validate(cfg: TrainConfig) -> None:
     if e.backend == "warp" and cfg.reward.tracking.contact_force.weight:
         raise ConfigError("reward.tracking.contact_force needs the feet's contact forces, which MuJoCo Warp's contact "
                           "sensors do not report (zeros in mujoco-warp 4.0.0): set its weight to 0 on the warp backend")
-    for key, v in _leaves("reward", to_dict(cfg.reward)):
+    for key, v in leaves("reward", to_dict(cfg.reward)):
         if isinstance(v, float) and not (math.isfinite(v) and v >= 0):
             raise ConfigError(f"{key} must be a finite number >= 0 (the energy weight is that of a penalty), "
                               f"not {v!r}")
@@ -271,11 +271,11 @@ def validate(cfg: TrainConfig) -> None:
     _validate_numbers(cfg)
 
 
-def _leaves(prefix: str, d: dict[str, Any]):
+def leaves(prefix: str, d: dict[str, Any]):
     """``(dotted key, value)`` of every non-table value of a nested dict."""
     for k, v in d.items():
         if isinstance(v, dict):
-            yield from _leaves(f"{prefix}.{k}", v)
+            yield from leaves(f"{prefix}.{k}", v)
         else:
             yield f"{prefix}.{k}", v
 
@@ -283,7 +283,7 @@ def _leaves(prefix: str, d: dict[str, Any]):
 def _validate_numbers(cfg: TrainConfig) -> None:
     """Ranges of the optimisation settings, and no NaN anywhere; each problem one ConfigError line."""
     for s in SECTIONS:
-        for key, v in _leaves(s, to_dict(getattr(cfg, s))):
+        for key, v in leaves(s, to_dict(getattr(cfg, s))):
             vals = v if isinstance(v, list) else (v,)
             if any(isinstance(x, float) and math.isnan(x) for x in vals):
                 raise ConfigError(f"{key} is nan")

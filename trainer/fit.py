@@ -570,18 +570,21 @@ class Trainer:
 
 def resume_config(stored: dict[str, Any], overrides: list[str] | tuple[str, ...] = ()) -> TrainConfig:
     """A run's stored config with ``--set`` overrides; only keys in RESUMABLE_CHANGES may change value."""
-    from trainer.config import apply_dict, parse_override, validate
+    from trainer.config import apply_dict, leaves, override_dict, parse_override, validate
 
     cfg = TrainConfig.from_dict(stored, "checkpoint")
     for text in overrides:
         section, key, value = parse_override(text)
-        probe = TrainConfig.from_dict(stored, "checkpoint")
-        apply_dict(probe, {section: {key: value}}, f"--set {text}")
-        old, new = getattr(getattr(cfg, section), key), getattr(getattr(probe, section), key)
-        if new != old and (section, key) not in RESUMABLE_CHANGES:
-            raise ConfigError(f"--resume: {section}.{key} cannot change in a resumed run (the run has {old!r}, "
-                              f"asked {new!r}); start a new run with another --out")
-        setattr(getattr(cfg, section), key, new)
+        probe = TrainConfig.from_dict(cfg.to_dict(), "checkpoint")
+        apply_dict(probe, override_dict(section, key, value), f"--set {text}")
+        before = dict(leaves("", cfg.to_dict()))
+        for name, new in leaves("", probe.to_dict()):
+            old = before[name]
+            sec, _, rest = name[1:].partition(".")
+            if new != old and (sec, rest) not in RESUMABLE_CHANGES:
+                raise ConfigError(f"--resume: {name[1:]} cannot change in a resumed run (the run has {old!r}, "
+                                  f"asked {new!r}); start a new run with another --out")
+        cfg = probe
     validate(cfg)
     return cfg
 
