@@ -496,7 +496,7 @@ def test_two_concurrent_retargets_into_one_out_both_succeed(tmp_path):
     ("ppo.num_mini_batches=0", "ppo.num_mini_batches"),
     ("ppo.learning_rate=-1", "ppo.learning_rate"),
     ("ppo.learning_rate=nan", "ppo.learning_rate is nan"),
-    ('ppo.schedule="cosine"', "ppo.schedule must be adaptive or fixed"),
+    ('ppo.schedule="cosine"', "ppo.schedule: expected one of adaptive, fixed"),  # motionkit.typed_config
     ("ppo.gamma=2", "ppo.gamma"),
     ("amp.learning_rate=0", "amp.learning_rate"),
 ])
