@@ -590,7 +590,7 @@ def test_exported_onnx_policy_matches_torch(data, tmp_path, capsys):
     assert trainer_main(["export", str(data / "run"), "--format", "onnx", "--out", str(model)]) == 0
     chk = check_onnx(data / "run", model, steps=10)
     assert chk["samples"] == 40 and chk["max_abs_diff"] <= 1e-5 and chk["max_abs_action"] > 0
-    assert "check_onnx" in (ROOT / "motionkit" / "demo.py").read_text()
+    assert "check_onnx" in (ROOT / "trainer" / "demo.py").read_text()
 
 
 def test_rollout_table_has_no_nan_row_and_counts_running_episodes(data, capsys):
