@@ -23,6 +23,7 @@ import numpy as np
 
 from motionkit import rotations as R
 from trainer.env import LocomotionEnv
+from trainer.env.frames import heading_cos_sin, to_heading
 
 
 def scene_to_model_qpos(env: LocomotionEnv) -> np.ndarray:
@@ -56,15 +57,12 @@ class RolloutRecorder:
     def sample(self) -> None:
         env, i = self.env, self.i
         qpos = env._qpos[i]
-        quat = R.normalize(qpos[env.root_qpos + 3:env.root_qpos + 7])
-        yaw = float(R.yaw_of_quat(quat[None])[0])
-        c, s = np.cos(yaw), np.sin(yaw)
-        v = env._qvel[i, env.root_dof:env.root_dof + 2]
+        _, c, s = heading_cos_sin(R.normalize(qpos[env.root_qpos + 3:env.root_qpos + 7])[None])
         self.qpos.append(qpos[self._qidx].copy())
         self.scene_qpos.append(qpos.copy())
-        self.contact.append(env.contact_flags()["feet"][i] > 0)
-        self.base_vel.append(np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1]]))
-        self.target_vel.append(env.target_vel[i].copy())
+        self.contact.append(env.foot_contacts()[i])
+        self.base_vel.append(to_heading(env._qvel[i:i + 1, env.root_dof:env.root_dof + 2], c, s)[0])
+        self.target_vel.append(env.command()[1][i])
 
     @property
     def num_frames(self) -> int:
