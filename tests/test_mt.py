@@ -11,7 +11,8 @@ from motionkit.dataset import AmpLoader, read_dataset
 from trainer.cli import main
 from trainer.config import resolve
 from trainer.env import TRACKING_TERMS, LocomotionEnv
-from trainer.rewards import tracking_reward
+from trainer.rewards import RewardTable
+from trainer.rewards.terms import exp_terms
 from trainer.synthetic import synthetic_dataset
 
 torch.set_num_threads(1)
@@ -34,7 +35,7 @@ def test_reference_phase_obs_and_errors(tmp_path):
     assert env.obs_dim == plain.obs_dim + A and env.value_obs_dim == plain.value_obs_dim + A
     env.reset()
     env.reset_to([0, 1, 2, 3], rsi=True)
-    f = env.ref_frame.copy()
+    f = env.tracking.frame.copy()
     assert (f == env.reference_frame).all()
     # at a reference state the tracking errors of joints, orientation and angular velocity are zero
     a = env.root_qpos
@@ -44,19 +45,21 @@ def test_reference_phase_obs_and_errors(tmp_path):
         assert np.allclose(err[k], 0.0, atol=1e-8), (k, err[k])
     # the observation ends with the next frame's reference joints (minus nominal)
     obs, _ = env.observations()
-    nxt = env._ref_next(f)
-    assert np.allclose(obs[:, -A:].numpy(), env._ref_q[nxt] - env.q_nominal, atol=1e-5)
+    nxt = env.tracking.next_frame(f)
+    assert np.allclose(obs[:, -A:].numpy(), env.tracking.q[nxt] - env.q_nominal, atol=1e-5)
     # one step advances the phase by one frame (looping inside the clip)
     _, _, _, dones, _, info = env.step(torch.zeros(4, A))
     alive = ~dones.numpy()
-    assert (env.ref_frame[alive] == nxt[alive]).all()
-    st = env._clip_start[f]
-    assert ((nxt - st) == (f - st + 1) % env._clip_len[f]).all()
+    assert (env.tracking.frame[alive] == nxt[alive]).all()
+    st = env.tracking.clip_start[f]
+    assert ((nxt - st) == (f - st + 1) % env.tracking.clip_len[f]).all()
     assert set(info["tracking"]) == set(TRACKING_TERMS)
     # the reward: sum_k w_k exp(-rho_k e_k)
     e = {k: torch.full((2,), 0.5) for k in TRACKING_TERMS}
-    r = tracking_reward(e, cfg.train.mt_weights, cfg.train.mt_scales, TRACKING_TERMS)
-    want = sum(w * np.exp(-rho * 0.5) for w, rho in zip(cfg.train.mt_weights, cfg.train.mt_scales))
+    info = {"velocity_error": torch.zeros(2, dtype=torch.float64), "feet_contact": torch.ones(2, dtype=torch.bool),
+            "power": torch.zeros(2), "regularization": {}, "tracking": e}
+    r = RewardTable(cfg.reward, 1.0).step(info)[0]
+    want = sum(t.weight * np.exp(-t.scale * 0.5) for _, t in exp_terms(cfg.reward.tracking))
     assert np.allclose(r.numpy(), want)
 
 
@@ -69,7 +72,7 @@ def test_mt_fit_two_iterations(tmp_path, capsys):
     log = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
     assert len(log) == 2
     for r in log:
-        assert 0 < r["tracking_reward"] <= sum(resolve("mt", "bhl").train.mt_weights) + 1e-6
+        assert 0 < r["tracking_reward"] <= sum(t.weight for _, t in exp_terms(resolve("mt", "bhl").reward.tracking)) + 1e-6
         assert r["style_reward"] is None and r["disc_loss"] is None
         assert abs(r["reward"] - r["tracking_reward"]) < 1e-5
     # the trained policy runs in rollout and eval (the env gets the reference clips from the dataset)

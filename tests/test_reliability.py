@@ -496,7 +496,7 @@ def test_two_concurrent_retargets_into_one_out_both_succeed(tmp_path):
     ("ppo.num_mini_batches=0", "ppo.num_mini_batches"),
     ("ppo.learning_rate=-1", "ppo.learning_rate"),
     ("ppo.learning_rate=nan", "ppo.learning_rate is nan"),
-    ('ppo.schedule="cosine"', "ppo.schedule must be adaptive or fixed"),
+    ('ppo.schedule="cosine"', "ppo.schedule: expected one of adaptive, fixed"),  # motionkit.typed_config
     ("ppo.gamma=2", "ppo.gamma"),
     ("amp.learning_rate=0", "amp.learning_rate"),
 ])
@@ -590,7 +590,7 @@ def test_exported_onnx_policy_matches_torch(data, tmp_path, capsys):
     assert trainer_main(["export", str(data / "run"), "--format", "onnx", "--out", str(model)]) == 0
     chk = check_onnx(data / "run", model, steps=10)
     assert chk["samples"] == 40 and chk["max_abs_diff"] <= 1e-5 and chk["max_abs_action"] > 0
-    assert "check_onnx" in (ROOT / "motionkit" / "demo.py").read_text()
+    assert "check_onnx" in (ROOT / "trainer" / "demo.py").read_text()
 
 
 def test_rollout_table_has_no_nan_row_and_counts_running_episodes(data, capsys):

@@ -34,7 +34,7 @@ if TYPE_CHECKING:  # torch is imported by the commands that need it, not by `tra
     from rich.console import Console
 
     from trainer.config import TrainConfig
-    from trainer.distributed import DistContext
+    from trainer.algorithms.distributed import DistContext
 
 
 def _fmt(v: float, spec: str = ".3f") -> str:
@@ -73,7 +73,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
     """``trainer fit``: resolve the configuration, then train (as one rank when started by torchrun)."""
     from rich.console import Console
 
-    from trainer import checkpoint, distributed
+    from trainer import checkpoint
+    from trainer.algorithms import distributed
     from trainer.config import resolve
     from trainer.fit import resume_config
 
@@ -200,7 +201,7 @@ def _fit(args: argparse.Namespace, cfg: TrainConfig, ck: dict | None, dataset: P
         console.print(
             f"it {st.iteration:5d} {_si(st.samples_per_s):>6}/s | ep len {_fmt(v['episode_length'], '6.1f')} | "
             f"task {_fmt(v['task_reward'])} style {_fmt(v['style_reward'])}"
-            + (f" energy {_fmt(v['energy_reward'])}" if cfg.train.w_energy > 0 else "") + " | D acc ref "
+            + (f" energy {_fmt(v['energy_reward'])}" if cfg.reward.energy.weight > 0 else "") + " | D acc ref "
             f"{_fmt(v['disc_acc_reference'], '.2f')} pol {_fmt(v['disc_acc_policy'], '.2f')} | "
             f"kl {_fmt(v['kl'], '.4f')} lr {v['lr']:.1e} std {_fmt(v['action_std'], '.2f')} | "
             f"{st.wall_s:7.1f} s")
@@ -257,7 +258,7 @@ def cmd_rollout(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from trainer.plots import plot_runs
+    from trainer.evaluation.plots import plot_runs
 
     out = plot_runs(args.runs, args.out, labels=args.label, smooth=args.smooth, force=args.force)
     print(f"wrote {out}")
@@ -337,7 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_ship(args: argparse.Namespace) -> int:
-    from trainer.ship import ship
+    from trainer.export.ship import ship
 
     out = ship(args.run, args.out, dataset=args.dataset, episodes=args.episodes, schedule=args.schedule,
                force=args.force)

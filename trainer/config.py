@@ -4,17 +4,18 @@ A configuration is one :class:`TrainConfig` made of sections::
 
     [env]           EnvConfig         environment: control, observations, episodes, commands, RSI
     [domain_rand]   DomainRandConfig  domain randomization (SPEC 6), off by default
-    [policy]        ActorCriticConfig trainer.networks (actor/critic sizes, init std)
-    [ppo]           PPOConfig         trainer.ppo
-    [amp]           AMPConfig         trainer.amp (discriminator)
-    [train]         RunConfig         the loop: iterations, reward weights, modes, logging, checkpoints
+    [policy]        ActorCriticConfig trainer.algorithms.networks (actor/critic sizes, init std)
+    [ppo]           PPOConfig         trainer.algorithms.ppo
+    [amp]           AMPConfig         trainer.algorithms.amp (discriminator)
+    [reward]        RewardConfig      trainer.rewards: one table per reward term (weight, kernel parameters)
+    [train]         RunConfig         the loop: iterations, modes, logging, checkpoints
 
 Resolution order (later wins): dataclass defaults, the ``--config`` file and the
 files it ``extends`` (a name like ``"paper"`` means ``trainer/configs/paper.toml``),
 ``trainer/configs/<robot>.toml`` if it exists (robot-specific trainer settings
 only, e.g. Cassie's contact-gated task reward), then ``--set`` overrides
-(``ppo.learning_rate=3e-4``, ``policy.actor_hidden=[256,256]``, values parsed as
-TOML, bare words as strings). Unknown keys are an error. The resolved
+(``ppo.learning_rate=3e-4``, ``policy.actor_hidden=[256,256]``, ``reward.task.weight=1``,
+values parsed as TOML, bare words as strings). Unknown keys are an error. The resolved
 configuration is stored in every checkpoint and in ``RUN/config.toml``.
 """
 
@@ -25,12 +26,15 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from motionkit.errors import ConfigError
-from trainer.amp import AMPConfig
-from trainer.networks import ActorCriticConfig
-from trainer.ppo import PPOConfig
+from motionkit.typed_config import apply_table, read_toml, to_dict, toml_table
+from trainer.algorithms.amp import AMPConfig
+from trainer.algorithms.networks import ActorCriticConfig
+from trainer.config_legacy import reward_tables as legacy_reward_tables
+from trainer.algorithms.ppo import PPOConfig
+from trainer.rewards.terms import RewardConfig
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 
@@ -47,25 +51,23 @@ class EnvConfig:
     action_filter_alpha: float = 0.6  # first-order low-pass: target = a * new + (1 - a) * previous target
     # observations
     obs_history: int = 10  # control steps in the policy/value history, current included
-    base_orientation: str = "quat_heading"  # quat_heading (yaw removed) | quat_world | gravity
+    base_orientation: Literal["quat_heading", "quat_world", "gravity"] = "quat_heading"  # quat_heading (yaw removed) | quat_world | gravity
     # commands
     target_vx: tuple[float, float] = (0.5, 1.5)  # m/s, uniform, robot frame
     target_vy: tuple[float, float] = (0.0, 0.0)
     # "uniform": v*_x ~ U[target_vx] whatever the skill (the paper). "reference": v*_x ~ U[target_vx_factor] x
     # the skill's mean reference speed (from the dataset), so no skill is asked for a speed its clips never show
-    target_vx_mode: str = "uniform"
+    target_vx_mode: Literal["uniform", "reference"] = "uniform"
     target_vx_factor: tuple[float, float] = (0.8, 1.2)
     # initial states
     rsi_prob: float = 0.1  # reference state initialisation probability
     random_heading: bool = True  # random yaw at every reset (RSI and nominal)
-    # task reward
-    task_reward_requires_contact: bool = False  # Cassie (Eq. 7): r_task only while a foot touches the ground
     # MT baseline: a phase-indexed reference clip per env (looped); the next step's reference joint positions
     # (minus nominal) are appended to policy and value observations; info["tracking"] has the MT reward terms
     reference_tracking: bool = False
     # stepping
     threads: int = 2  # physics threads (mujoco backend)
-    backend: str = "mujoco"  # physics: mujoco (MuJoCo C, host) | warp (MuJoCo Warp on train.device; the [warp] extra)
+    backend: Literal["mujoco", "warp"] = "mujoco"  # physics: mujoco (MuJoCo C, host) | warp (MuJoCo Warp on train.device; the [warp] extra)
     physics_check: bool = True  # raise PhysicsError on MuJoCo warnings / non-finite state
 
 
@@ -94,33 +96,13 @@ class RunConfig:
     iterations: int = 30_000
     seed: int = 0
     device: str = "cpu"
-    mode: str = "multi"  # multi (skill-conditioned policy and D) | nscd (D unconditioned) | ss (one skill)
+    mode: Literal["multi", "nscd", "ss"] = "multi"  # multi (skill-conditioned policy and D) | nscd (D unconditioned) | ss (one skill)
     single_skill: str = ""  # skill name for mode = "ss" (default: the dataset's first skill)
-    reward: str = "amp"  # amp (style + task) | ec (energy baseline: task + alive - energy) | mt (tracking); ec/mt: no style, no D updates
-    w_style: float = 2.0
-    w_task: float = 1.0
-    w_energy: float = 0.0  # energy penalty -w_energy sum|tau qdot| / (m g) (trainer/rewards.py); 0 = off
-    alive_bonus: float = 0.0  # added to every step's reward
-    # regularisation extras (the paper's G1 sim-to-real terms, SPEC 4): + sum_k w_k exp(-rho_k e_k) over
-    # trainer.env.REGULARIZATION_TERMS: action_rate (action units^2), angular_velocity ((rad/s)^2),
-    # torque ((N m)^2), nominal_pose (rad^2); all weights 0 = off (the paper's robots other than G1)
-    reg_weights: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
-    reg_scales: tuple[float, ...] = (0.05, 0.1, 1e-4, 1.0)
-    # feet air time (a task-reward extra against high-cadence shuffling, after legged_gym's feet_air_time):
-    # + w_air_time sum_feet (t_air - target) at every touchdown; target = air_time_target (s) or, with 0,
-    # each skill's mean reference swing duration (dataset foot contacts); 0 = off (the paper)
-    w_air_time: float = 0.0
-    air_time_target: float = 0.0
-    # MT (reward = "mt"): r = sum_k w_k exp(-rho_k err_k^2), terms in trainer.env.TRACKING_TERMS order:
-    # q_lower (rad^2), q_upper, qdot ((rad/s)^2), position (root xy, m^2), velocity (vs target, (m/s)^2),
-    # orientation (rad^2), angular velocity ((rad/s)^2), torque ((N m)^2), contact_force (weight shares^2)
-    mt_weights: tuple[float, ...] = (0.25, 0.1, 0.1, 0.1, 0.15, 0.1, 0.05, 0.05, 0.1)
-    mt_scales: tuple[float, ...] = (5.0, 5.0, 0.01, 2.0, 4.0, 5.0, 0.1, 1e-4, 2.0)
     disc_batch_size: int = 4096  # reference and policy windows per discriminator update
     disc_updates: int = 0  # discriminator updates per iteration; 0 = ppo.num_learning_epochs * ppo.num_mini_batches
     disc_warmup_iterations: int = 0  # iterations with style reward 0 while D trains
     torch_threads: int = 1
-    rollout_dtype: str = "float32"  # float32 | bfloat16: rollout inference with bf16 copies of actor and critic (CPU AMX)
+    rollout_dtype: Literal["float32", "bfloat16"] = "float32"  # float32 | bfloat16: rollout inference with bf16 copies of actor and critic (CPU AMX)
     checkpoint_every: int = 100  # iterations; the last checkpoint is also kept as latest.pt
     keep_checkpoints: int = 3  # numbered checkpoints kept besides latest.pt
     log_every: int = 1  # console line every N iterations
@@ -134,122 +116,42 @@ class TrainConfig:
     policy: ActorCriticConfig = field(default_factory=ActorCriticConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     amp: AMPConfig = field(default_factory=AMPConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
     train: RunConfig = field(default_factory=RunConfig)
 
     def to_dict(self) -> dict[str, Any]:
-        return {s: _section_dict(getattr(self, s)) for s in SECTIONS}
+        return {s: to_dict(getattr(self, s)) for s in SECTIONS}
 
     def to_toml(self) -> str:
-        lines = []
+        lines: list[str] = []
         for s, values in self.to_dict().items():
-            lines.append(f"[{s}]")
-            for k, v in values.items():
-                lines.append(f"{k} = {_toml_value(v)}")
-            lines.append("")
+            toml_table(s, values, lines)
         return "\n".join(lines)
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any], where: str = "config") -> "TrainConfig":
         cfg = cls()
-        apply_dict(cfg, _migrate(raw), where)
+        apply_dict(cfg, raw, where)
         return cfg
 
 
-# MT terms before the global-position and contact-force terms were added (checkpoints written until
-# 2026-12-13): q_lower, q_upper, qdot, velocity, orientation, angular_velocity, torque
-_MT_TERMS_V1 = 7
-_MT_V1_TO_V2 = (0, 1, 2, None, 3, 4, 5, 6, None)  # new term k <- old term (None: the new terms)
-
-
-def _migrate(raw: dict[str, Any]) -> dict[str, Any]:
-    """Read configurations stored by earlier versions: 7 MT weights/scales become the 9 of today with the
-    two new terms at weight 0 (so an old run keeps its reward; its scales get today's defaults)."""
-    train = raw.get("train")
-    if not isinstance(train, dict) or len(train.get("mt_weights", ())) != _MT_TERMS_V1:
-        return raw
-    new_w, new_s = RunConfig().mt_weights, RunConfig().mt_scales
-    w, sc = list(train["mt_weights"]), list(train.get("mt_scales", new_s))
-    if len(sc) != _MT_TERMS_V1:
-        return raw  # inconsistent: let validation name the problem
-    train = {**train,
-             "mt_weights": [0.0 if o is None else w[o] for o in _MT_V1_TO_V2],
-             "mt_scales": [new_s[k] if o is None else sc[o] for k, o in enumerate(_MT_V1_TO_V2)]}
-    return {**raw, "train": train}
-
-
-SECTIONS = ("env", "domain_rand", "policy", "ppo", "amp", "train")
-
-
-def _section_dict(obj: Any) -> dict[str, Any]:
-    out = {}
-    for f in dataclasses.fields(obj):
-        v = getattr(obj, f.name)
-        out[f.name] = list(v) if isinstance(v, tuple) else v
-    return out
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v) if not (isinstance(v, float) and v != v) else "nan"
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if v is None:
-        return '"none"'
-    raise TypeError(f"cannot write {type(v)} to TOML")
-
-
-def _coerce(value: Any, current: Any, key: str, where: str) -> Any:
-    """Convert a TOML value to the type of the field's current value."""
-    if value == "none" and (current is None or key.endswith("max_grad_norm")):
-        return None
-    if isinstance(current, bool):
-        if not isinstance(value, bool):
-            raise ConfigError(f"{key}: expected true/false, got {value!r}", where)
-        return value
-    if isinstance(current, int) and not isinstance(current, bool):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
-            raise ConfigError(f"{key}: expected an integer, got {value!r}", where)
-        return int(value)
-    if isinstance(current, float) or (current is None and isinstance(value, (int, float))):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{key}: expected a number, got {value!r}", where)
-        return float(value)
-    if isinstance(current, str):
-        if not isinstance(value, str):
-            raise ConfigError(f"{key}: expected a string, got {value!r}", where)
-        return value
-    if isinstance(current, tuple):
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key}: expected a list, got {value!r}", where)
-        if not current or all(isinstance(x, int) and not isinstance(x, bool) for x in current):
-            if not all(isinstance(x, int) and not isinstance(x, bool) for x in value):
-                raise ConfigError(f"{key}: expected a list of integers, got {value!r}", where)
-            return tuple(int(x) for x in value)
-        if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
-            raise ConfigError(f"{key}: expected a list of numbers, got {value!r}", where)
-        return tuple(float(x) for x in value)
-    return value
+SECTIONS = ("env", "domain_rand", "policy", "ppo", "amp", "reward", "train")
 
 
 def apply_dict(cfg: TrainConfig, raw: dict[str, Any], where: str = "config") -> None:
-    """Write ``{section: {key: value}}`` into ``cfg``, checking section and key names and types."""
-    for section, values in raw.items():
+    """Write ``{section: {key: value}}`` into ``cfg``, checking section and key names and types.
+
+    A configuration written before the ``[reward]`` section (``train.w_style``, positional
+    ``train.reg_weights`` / ``train.mt_weights``, ``env.task_reward_requires_contact``) is read as the
+    equivalent reward table (:func:`trainer.config_legacy.reward_tables`)."""
+    for section, values in legacy_reward_tables(raw).items():
         if section in ("extends", "robots"):
             continue
         if section not in SECTIONS:
             raise ConfigError(f"unknown section [{section}] (known: {', '.join(SECTIONS)})", where)
         if not isinstance(values, dict):
             raise ConfigError(f"[{section}] must be a table", where)
-        obj = getattr(cfg, section)
-        names = {f.name for f in dataclasses.fields(obj)}
-        for key, value in values.items():
-            if key not in names:
-                raise ConfigError(f"unknown key {section}.{key} (known: {', '.join(sorted(names))})", where)
-            setattr(obj, key, _coerce(value, getattr(obj, key), f"{section}.{key}", where))
+        apply_table(getattr(cfg, section), values, where, section)
 
 
 def config_path(name_or_path: str | Path) -> Path:
@@ -269,10 +171,7 @@ def load_raw(name_or_path: str | Path, _seen: tuple[Path, ...] = ()) -> list[tup
     path = config_path(name_or_path).resolve()
     if path in _seen:
         raise ConfigError("circular 'extends'", path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"invalid TOML: {e}", path) from None
+    raw = read_toml(path)
     chain: list[tuple[Path, dict[str, Any]]] = []
     base = raw.get("extends")
     if base is not None:
@@ -290,14 +189,23 @@ def parse_override(text: str) -> tuple[str, str, Any]:
         raise ConfigError(f"--set expects section.key=value, got '{text}'")
     key, value_text = text.split("=", 1)
     key = key.strip()
-    if key.count(".") != 1:
+    if key.count(".") < 1:
         raise ConfigError(f"--set key must be section.key (e.g. ppo.learning_rate), got '{key}'")
-    section, name = key.split(".")
+    section, name = key.split(".", 1)
     try:
         value = tomllib.loads(f"v = {value_text.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = value_text.strip()
     return section, name, value
+
+
+def override_dict(section: str, key: str, value: Any) -> dict[str, Any]:
+    """``("reward", "task.weight", 1)`` -> ``{"reward": {"task": {"weight": 1}}}``."""
+    *tables, last = key.split(".")
+    inner: dict[str, Any] = {last: value}
+    for t in reversed(tables):
+        inner = {t: inner}
+    return {section: inner}
 
 
 def resolve(
@@ -318,14 +226,10 @@ def resolve(
     if robot is not None:
         rp = CONFIG_DIR / f"{robot}.toml"
         if rp.is_file():
-            try:
-                raw = tomllib.loads(rp.read_text())
-            except tomllib.TOMLDecodeError as e:
-                raise ConfigError(f"invalid TOML: {e}", rp) from None
-            apply_dict(cfg, raw, str(rp))
+            apply_dict(cfg, read_toml(rp), str(rp))
     for text in overrides:
         section, name, value = parse_override(text)
-        apply_dict(cfg, {section: {name: value}}, f"--set {text}")
+        apply_dict(cfg, override_dict(section, name, value), f"--set {text}")
     validate(cfg)
     return cfg
 
@@ -333,18 +237,12 @@ def resolve(
 def validate(cfg: TrainConfig) -> None:
     """Cross-field checks; each problem is one ConfigError line."""
     e, t, d = cfg.env, cfg.train, cfg.domain_rand
-    if e.backend not in ("mujoco", "warp"):
-        raise ConfigError(f"env.backend must be mujoco or warp, not '{e.backend}'")
-    if e.base_orientation not in ("quat_heading", "quat_world", "gravity"):
-        raise ConfigError(f"env.base_orientation must be quat_heading, quat_world or gravity, not '{e.base_orientation}'")
     if not 0.0 < e.action_filter_alpha <= 1.0:
         raise ConfigError("env.action_filter_alpha must be in (0, 1]")
     if e.obs_history < 1 or e.num_envs < 1 or e.threads < 1:
         raise ConfigError("env.obs_history, env.num_envs and env.threads must be >= 1")
     if not 0.0 <= e.rsi_prob <= 1.0:
         raise ConfigError("env.rsi_prob must be in [0, 1]")
-    if e.target_vx_mode not in ("uniform", "reference"):
-        raise ConfigError(f"env.target_vx_mode must be uniform or reference, not '{e.target_vx_mode}'")
     for name in ("target_vx", "target_vy", "target_vx_factor"):
         lo_hi = getattr(e, name)
         if len(lo_hi) != 2 or lo_hi[0] > lo_hi[1]:
@@ -353,26 +251,15 @@ def validate(cfg: TrainConfig) -> None:
         v = getattr(d, f.name)
         if isinstance(v, tuple) and (len(v) != 2 or v[0] > v[1]):
             raise ConfigError(f"domain_rand.{f.name} must be [lo, hi] with lo <= hi")
-    if t.rollout_dtype not in ("float32", "bfloat16"):
-        raise ConfigError(f"train.rollout_dtype must be float32 or bfloat16, not '{t.rollout_dtype}'")
-    if t.reward not in ("amp", "ec", "mt"):
-        raise ConfigError(f"train.reward must be amp, ec or mt, not '{t.reward}'")
-    if t.reward == "mt" and not e.reference_tracking:
-        raise ConfigError("train.reward = 'mt' needs env.reference_tracking = true")
-    if len(t.mt_weights) != 9 or len(t.mt_scales) != 9:
-        raise ConfigError("train.mt_weights and train.mt_scales need 9 values (trainer.env.TRACKING_TERMS: q_lower, "
-                          "q_upper, qdot, position, velocity, orientation, angular_velocity, torque, contact_force)")
-    if t.w_air_time < 0 or t.air_time_target < 0:
-        raise ConfigError("train.w_air_time and train.air_time_target must be >= 0")
-    if len(t.reg_weights) != 4 or len(t.reg_scales) != 4:
-        raise ConfigError("train.reg_weights and train.reg_scales need 4 values (trainer.env.REGULARIZATION_TERMS: "
-                          "action_rate, angular_velocity, torque, nominal_pose)")
-    if min(t.reg_weights) < 0 or min(t.reg_scales) < 0:
-        raise ConfigError("train.reg_weights and train.reg_scales must be >= 0")
-    if t.w_energy < 0:
-        raise ConfigError("train.w_energy must be >= 0 (it is the weight of a penalty)")
-    if t.mode not in ("multi", "nscd", "ss"):
-        raise ConfigError(f"train.mode must be multi, nscd or ss, not '{t.mode}'")
+    if cfg.reward.uses_tracking and not e.reference_tracking:
+        raise ConfigError("reward.tracking terms (the MT baseline) need env.reference_tracking = true")
+    if e.backend == "warp" and cfg.reward.tracking.contact_force.weight:
+        raise ConfigError("reward.tracking.contact_force needs the feet's contact forces, which MuJoCo Warp's contact "
+                          "sensors do not report (zeros in mujoco-warp 4.0.0): set its weight to 0 on the warp backend")
+    for key, v in leaves("reward", to_dict(cfg.reward)):
+        if isinstance(v, float) and not (math.isfinite(v) and v >= 0):
+            raise ConfigError(f"{key} must be a finite number >= 0 (the energy weight is that of a penalty), "
+                              f"not {v!r}")
     if cfg.amp.mismatched_negatives and t.mode != "multi":
         raise ConfigError("amp.mismatched_negatives needs train.mode = 'multi' (a skill-conditioned discriminator)")
     if t.iterations < 0 or t.checkpoint_every < 1 or t.disc_batch_size < 1:
@@ -384,14 +271,22 @@ def validate(cfg: TrainConfig) -> None:
     _validate_numbers(cfg)
 
 
+def leaves(prefix: str, d: dict[str, Any]):
+    """``(dotted key, value)`` of every non-table value of a nested dict."""
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from leaves(f"{prefix}.{k}", v)
+        else:
+            yield f"{prefix}.{k}", v
+
+
 def _validate_numbers(cfg: TrainConfig) -> None:
     """Ranges of the optimisation settings, and no NaN anywhere; each problem one ConfigError line."""
     for s in SECTIONS:
-        for f in dataclasses.fields(getattr(cfg, s)):
-            v = getattr(getattr(cfg, s), f.name)
-            vals = v if isinstance(v, tuple) else (v,)
+        for key, v in leaves(s, to_dict(getattr(cfg, s))):
+            vals = v if isinstance(v, list) else (v,)
             if any(isinstance(x, float) and math.isnan(x) for x in vals):
-                raise ConfigError(f"{s}.{f.name} is nan")
+                raise ConfigError(f"{key} is nan")
     p, a, t = cfg.ppo, cfg.amp, cfg.train
 
     def need(ok: bool, text: str) -> None:
@@ -404,7 +299,6 @@ def _validate_numbers(cfg: TrainConfig) -> None:
     need(p.num_mini_batches >= 1 and p.num_learning_epochs >= 1,
          f"ppo.num_mini_batches and ppo.num_learning_epochs must be >= 1 (got {p.num_mini_batches}, "
          f"{p.num_learning_epochs})")
-    need(p.schedule in ("adaptive", "fixed"), f"ppo.schedule must be adaptive or fixed, not '{p.schedule}'")
     for name in ("learning_rate", "lr_min", "lr_max", "desired_kl", "clip_param"):
         positive(f"ppo.{name}", getattr(p, name))
     need(p.lr_min <= p.lr_max, f"ppo.lr_min ({p.lr_min:g}) must be <= ppo.lr_max ({p.lr_max:g})")
@@ -427,9 +321,6 @@ def _validate_numbers(cfg: TrainConfig) -> None:
     need(all(h >= 1 for h in (*cfg.policy.actor_hidden, *cfg.policy.critic_hidden, *a.hidden)),
          "hidden layer sizes (policy.actor_hidden, policy.critic_hidden, amp.hidden) must be >= 1")
     positive("policy.init_noise_std", cfg.policy.init_noise_std)
-    for name in ("w_style", "w_task"):
-        v = getattr(t, name)
-        need(math.isfinite(v) and v >= 0, f"train.{name} must be a finite number >= 0, not {v!r}")
     need(t.disc_updates >= 0 and t.torch_threads >= 1 and t.keep_checkpoints >= 1 and t.log_every >= 1,
          "train.disc_updates >= 0, train.torch_threads, train.keep_checkpoints and train.log_every >= 1 needed")
     need(t.max_wall_s >= 0, "train.max_wall_s must be >= 0 (0 = no limit)")

@@ -3,12 +3,13 @@
 One iteration (Piseno et al., II-C, IV-C; Peng et al. 2021)::
 
     rollout   T = ppo.num_steps_per_env control steps of all N envs with the
-              current policy; the env returns the task reward and the AMP window
-              o^D of every transition (the state the step reached, before resets)
+              current policy; the env returns the raw measurements (velocity error,
+              contacts, power, ...) the reward table weighs, and the AMP window o^D
+              of every transition (the state the step reached, before resets)
     style     r_style = max(1 - 0.25 (D(o^D, e) - 1)^2, 0) of the whole rollout
               in one batch with the discriminator as it was during the rollout;
-              reward r = w_style r_style + w_task r_task (2 and 1)
-              [+ alive_bonus - w_energy sum|tau qdot| / (m g) when set]
+              reward r = the [reward] table's step reward + w_style r_style
+              (the paper: 2 r_style + r_task; trainer.rewards.table)
     replay    the rollout's windows go into the discriminator's replay buffer
     D update  disc_updates steps on disc_batch_size reference windows (balanced
               over skills, from the dataset) vs replayed policy windows
@@ -30,13 +31,12 @@ the same build and thread count the result equals the uninterrupted run's
 checkpointed). A non-finite physics state or loss stops the run with an error
 naming the iteration; the last good checkpoint is kept.
 
-``train.reward = "ec"`` (``--config ec``) is the energy-consumption baseline of
-Fu et al. (SPEC 7): the same loop with r = w_task r_task + alive_bonus -
-w_energy sum|tau qdot| / (m g), no style reward and no discriminator updates
-(:mod:`trainer.rewards`). ``train.reward = "mt"`` (``--config mt``, with
-``env.reference_tracking``) is the motion-tracking baseline: r = sum_k w_k
-exp(-rho_k e_k) against each env's phase-indexed reference clip (the next
-step's reference joints are in the observation), likewise without style/D.
+The reward is the configuration's ``[reward]`` table (:mod:`trainer.rewards`): the paper's AMP table
+(``paper.toml``: 2 r_style + r_task), the energy-consumption baseline of Fu et al. (``--config ec``:
+r_task + alive - w P / (m g), no style term, so no discriminator updates) or the motion-tracking baseline
+(``--config mt``, with ``env.reference_tracking``: sum_k w_k exp(-rho_k e_k) against each env's
+phase-indexed reference clip, likewise without style). One loop for all three; the log has the reward's
+breakdown (``<group>_reward``) and its total.
 """
 
 from __future__ import annotations
@@ -53,19 +53,22 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from motionkit.dataset import AmpDataset, AmpLoader, read_dataset
+from motionkit.dataset import AmpDataset, AmpLoader
 from motionkit.errors import ConfigError, MotionkitError, SchemaError
 from motionkit.fileio import atomic_output
 from motionkit.features import FeatureSpec
 from motionkit.robot import RobotSpec
-from trainer import checkpoint, distributed
-from trainer.amp import AMPTrainer
+from trainer import checkpoint
+from trainer.algorithms import distributed
+from trainer.algorithms.amp import AMPTrainer
 from trainer.config import TrainConfig
-from trainer.distributed import DistContext
-from trainer.env import REGULARIZATION_TERMS, TRACKING_TERMS, LocomotionEnv, PhysicsError
-from trainer.networks import ActorCritic
-from trainer.ppo import PPO, PolicyStep
-from trainer.rewards import exp_terms_reward, tracking_reward
+from trainer.data import load_dataset
+from trainer.algorithms.distributed import DistContext
+from trainer.env import LocomotionEnv, PhysicsError
+from trainer.evaluation.rollout import policy_steps
+from trainer.algorithms.networks import ActorCritic
+from trainer.algorithms.ppo import PPO, PolicyStep
+from trainer.rewards import RewardTable
 
 # keys that may differ between a run and its --resume
 RESUMABLE_CHANGES = {
@@ -90,33 +93,6 @@ class TrainingError(MotionkitError):
         self.checkpoint_path = checkpoint_path
 
 
-# --------------------------------------------------------------------------- dataset
-
-
-def load_dataset(path: str | Path, robot: RobotSpec) -> AmpDataset:
-    """Read a packed AMP dataset and check that it belongs to ``robot``; one-line SchemaError otherwise."""
-    ds = read_dataset(path)
-    p = Path(path)
-    if ds.robot != robot.name:
-        raise SchemaError(f"dataset is for robot '{ds.robot}', not '{robot.name}'", p)
-    if list(ds.joints) != list(robot.actuated_joints):
-        raise SchemaError(f"dataset joints do not match robot {robot.name}'s actuated joints "
-                          "(stale dataset? pack it again)", p)
-    try:
-        fs = FeatureSpec.build(robot, ds.layout.names)
-    except (ConfigError, KeyError) as e:
-        raise SchemaError(f"dataset features {list(ds.layout.names)} are not valid for robot {robot.name}: {e}", p) from None
-    if fs.layout != ds.layout:
-        raise SchemaError("dataset feature columns do not line up with this motionkit's features (pack it again)", p)
-    control_hz = 1.0 / (robot.timestep * robot.substeps)
-    if abs(ds.fps - control_hz) > 1e-6 * control_hz:
-        raise SchemaError(f"dataset is at {ds.fps:g} Hz, robot {robot.name} is controlled at {control_hz:g} Hz", p)
-    if ds.qpos.shape[1] != robot.model.nq or ds.qvel.shape[1] != robot.model.nv:
-        raise SchemaError(f"dataset qpos/qvel widths {ds.qpos.shape[1]}/{ds.qvel.shape[1]} do not match robot "
-                          f"{robot.name}'s model ({robot.model.nq}/{robot.model.nv})", p)
-    return ds
-
-
 # --------------------------------------------------------------------------- trainer
 
 
@@ -133,7 +109,7 @@ class Trainer:
 
     ``out_dir=None`` runs in memory (no logs, no checkpoints).
 
-    ``parallel`` (from :func:`trainer.distributed.init`) makes this process one
+    ``parallel`` (from :func:`trainer.algorithms.distributed.init`) makes this process one
     rank of a data-parallel job: it runs its own ``env.num_envs`` environments
     on ``parallel.device`` with seeds ``train.seed + SEED_STRIDE * rank``, and
     PPO and the discriminator average their gradients (and merge their
@@ -192,23 +168,20 @@ class Trainer:
             domain_rand=cfg.domain_rand, seed=seed + 3, device=self.device, backend=cfg.env.backend,
         )
         env = self.env
-        env.reward_extras = any(t.reg_weights) or t.w_air_time > 0
         self.hd = ds.history * ds.feature_dim
         self.actor_critic = ActorCritic(env.obs_dim, env.value_obs_dim, env.num_actions, cfg.policy)
         self.ppo = PPO(self.actor_critic, env.num_envs, cfg.ppo, self.device, parallel=self.parallel)
         self.amp = AMPTrainer(self.hd, S if self.disc_conditioned else 0, cfg.amp, self.device,
                               parallel=self.parallel)
         self.disc_updates = t.disc_updates or cfg.ppo.num_learning_epochs * cfg.ppo.num_mini_batches
+        self.reward = RewardTable(cfg.reward, env.robot_weight,
+                                  self._air_time_targets() if cfg.reward.air_time.weight else None)
+        self.use_style = cfg.reward.uses_style
         T, N = cfg.ppo.num_steps_per_env, env.num_envs
         self.amp_rollout = torch.zeros(T, N, env.amp_obs_dim, device=self.device)
-        self.task_rollout = torch.zeros(T, N, device=self.device)
-        self.energy_rollout = torch.zeros(T, N, device=self.device)  # the energy term -w_e P / (m g)
-        self.reg_rollout = torch.zeros(T, N, device=self.device)  # the regularisation extras (train.reg_weights)
-        self.air_rollout = torch.zeros(T, N, device=self.device)  # the feet air-time term (train.w_air_time)
-        self.air_target = self._air_time_targets() if t.w_air_time else None
-        self.power_rollout = torch.zeros(T, N, device=self.device)  # P = sum |tau qdot| (W)
-        self.tracking_rollout = torch.zeros(T, N, device=self.device)  # MT reward (train.reward = "mt")
-        self.use_style = t.reward == "amp"
+        # the reward's breakdown per step ({group: (T, N)}, trainer.rewards.table) and the power P (W)
+        self.reward_rollout = {g: torch.zeros(T, N, device=self.device) for g in self.reward.groups}
+        self.power_rollout = torch.zeros(T, N, device=self.device)
 
         self.iteration = 0
         self.wall_s = 0.0
@@ -221,21 +194,21 @@ class Trainer:
 
     # ------------------------------------------------------------------ pieces
     def _air_time_targets(self) -> torch.Tensor:
-        """Per skill id: the swing duration (s) the air-time term asks for: ``train.air_time_target``, or
+        """Per skill id: the swing duration (s) the air-time term asks for: ``reward.air_time.target``, or
         (0) the skill's mean reference swing duration from the dataset's foot contacts."""
         S = self.ds.num_skills
-        if self.cfg.train.air_time_target > 0:
-            return torch.full((S,), float(self.cfg.train.air_time_target), device=self.device)
-        from trainer.evaluate import reference_gait
+        if self.cfg.reward.air_time.target > 0:
+            return torch.full((S,), float(self.cfg.reward.air_time.target), device=self.device)
+        from trainer.evaluation.gait import reference_gait
 
         if self.ds.foot_contact is None:
-            raise ConfigError("train.w_air_time with air_time_target = 0 takes the swing durations from the "
+            raise ConfigError("reward.air_time with target = 0 takes the swing durations from the "
                               "dataset's foot_contact, which this file lacks: pack it again", self.ds.path)
         gait = reference_gait(self.ds)
         swing = [gait[name]["swing_s"] for name in self.ds.skill_names]
         bad = [n for n, v in zip(self.ds.skill_names, swing) if not math.isfinite(v)]
         if bad:
-            raise ConfigError(f"skills {bad} have no complete swing phase in their clips: set train.air_time_target",
+            raise ConfigError(f"skills {bad} have no complete swing phase in their clips: set reward.air_time.target",
                               self.ds.path)
         return torch.tensor(swing, dtype=torch.float32, device=self.device)
 
@@ -280,33 +253,17 @@ class Trainer:
         if self.obs is None:
             self.obs, self.value_obs = env.reset()
         obs, vobs = self.obs, self.value_obs
-        t_cfg = self.cfg.train
         feet = 0.0
         bf16 = self._bf16_actor_critic() if self.cfg.train.rollout_dtype == "bfloat16" else None
         for t in range(self.cfg.ppo.num_steps_per_env):
             step = ppo.act(obs, vobs) if bf16 is None else self._act_bf16(bf16, obs, vobs)
-            obs, vobs, task, dones, timeouts, info = env.step(step.actions)
+            obs, vobs, _, dones, timeouts, info = env.step(step.actions)
             boot = info["terminal_value_obs"] if bool(timeouts.any()) else None
-            energy = -t_cfg.w_energy * info["power"] / env.robot_weight
-            if t_cfg.reward == "mt":  # the tracking terms replace the task reward (their velocity term tracks v*)
-                base = tracking_reward(info["tracking"], t_cfg.mt_weights, t_cfg.mt_scales, TRACKING_TERMS)
-                self.tracking_rollout[t] = base
-            else:
-                base = t_cfg.w_task * task
-            reg = (exp_terms_reward(info["regularization"], t_cfg.reg_weights, t_cfg.reg_scales, REGULARIZATION_TERMS)
-                   if any(t_cfg.reg_weights) else torch.zeros_like(task))
-            self.reg_rollout[t] = reg
-            if self.air_target is not None:  # + w sum_feet (air time - target) at each touchdown
-                air = info["air_time_at_touchdown"]
-                target = self.air_target[info["skill"]].unsqueeze(-1)
-                reg_air = t_cfg.w_air_time * ((air - target) * (air > 0)).sum(-1)
-            else:
-                reg_air = torch.zeros_like(task)
-            self.air_rollout[t] = reg_air
-            ppo.process_env_step(step, base + t_cfg.alive_bonus + energy + reg + reg_air, dones, timeouts, boot)
+            reward, parts = self.reward.step(info)
+            ppo.process_env_step(step, reward, dones, timeouts, boot)
             self.amp_rollout[t] = info["amp_obs"]
-            self.task_rollout[t] = task
-            self.energy_rollout[t] = energy
+            for g, v in parts.items():
+                self.reward_rollout[g][t] = v
             self.power_rollout[t] = info["power"]
             feet += float(info["feet_contact"].float().mean())
             self.episode_lengths.extend(info["episode_length"].tolist())
@@ -336,13 +293,13 @@ class Trainer:
         T, N = cfg.ppo.num_steps_per_env, self.env.num_envs
 
         feats, cond = self._split(self.amp_rollout.reshape(T * N, -1))
+        style = style_used = None
         if self.use_style:
             style = self.amp.style_reward(feats, cond).reshape(T, N)
             style_used = torch.zeros_like(style) if self.iteration < t_cfg.disc_warmup_iterations else style
-            self.ppo.storage.rewards += t_cfg.w_style * style_used
+            self.reward.add_style(self.ppo.storage.rewards, style_used)
             self.amp.replay_buffer.insert(feats, cond)
-        else:  # train.reward = "ec": no style reward, the discriminator is not trained
-            style = style_used = torch.full((T, N), float("nan"), device=self.device)
+        # else (EC, MT: reward.style.weight = 0): no style reward, the discriminator is not trained
         self.ppo.compute_returns(self.value_obs)
 
         disc: dict[str, float] = {}
@@ -358,17 +315,8 @@ class Trainer:
 
         values = {
             "episode_length": float(np.mean(self.episode_lengths)) if self.episode_lengths else float("nan"),
-            "task_reward": float(self.task_rollout.mean()),
-            "style_reward": float(style.mean()),
-            "energy_reward": float(self.energy_rollout.mean()),
-            "regularization_reward": float(self.reg_rollout.mean()),
-            "air_time_reward": float(self.air_rollout.mean()),
+            **self.reward.log_values(self.reward_rollout, style, style_used),
             "power": float(self.power_rollout.mean()),
-            "reward": float((self.tracking_rollout.mean() if t_cfg.reward == "mt" else t_cfg.w_task * self.task_rollout.mean())
-                            + t_cfg.alive_bonus + self.energy_rollout.mean() + self.reg_rollout.mean()
-                            + self.air_rollout.mean()
-                            + (t_cfg.w_style * style_used.mean() if self.use_style else 0.0)),
-            **({"tracking_reward": float(self.tracking_rollout.mean())} if t_cfg.reward == "mt" else {}),
             "disc_acc_reference": disc.get("acc_reference", float("nan")),
             "disc_acc_policy": disc.get("acc_policy", float("nan")),
             "disc_loss": disc.get("loss", float("nan")),
@@ -622,18 +570,21 @@ class Trainer:
 
 def resume_config(stored: dict[str, Any], overrides: list[str] | tuple[str, ...] = ()) -> TrainConfig:
     """A run's stored config with ``--set`` overrides; only keys in RESUMABLE_CHANGES may change value."""
-    from trainer.config import apply_dict, parse_override, validate
+    from trainer.config import apply_dict, leaves, override_dict, parse_override, validate
 
     cfg = TrainConfig.from_dict(stored, "checkpoint")
     for text in overrides:
         section, key, value = parse_override(text)
-        probe = TrainConfig.from_dict(stored, "checkpoint")
-        apply_dict(probe, {section: {key: value}}, f"--set {text}")
-        old, new = getattr(getattr(cfg, section), key), getattr(getattr(probe, section), key)
-        if new != old and (section, key) not in RESUMABLE_CHANGES:
-            raise ConfigError(f"--resume: {section}.{key} cannot change in a resumed run (the run has {old!r}, "
-                              f"asked {new!r}); start a new run with another --out")
-        setattr(getattr(cfg, section), key, new)
+        probe = TrainConfig.from_dict(cfg.to_dict(), "checkpoint")
+        apply_dict(probe, override_dict(section, key, value), f"--set {text}")
+        before = dict(leaves("", cfg.to_dict()))
+        for name, new in leaves("", probe.to_dict()):
+            old = before[name]
+            sec, _, rest = name[1:].partition(".")
+            if new != old and (sec, rest) not in RESUMABLE_CHANGES:
+                raise ConfigError(f"--resume: {name[1:]} cannot change in a resumed run (the run has {old!r}, "
+                                  f"asked {new!r}); start a new run with another --out")
+        cfg = probe
     validate(cfg)
     return cfg
 
@@ -668,29 +619,20 @@ def rollout_stats(
     ``vx``/``vx_target`` (mean heading-frame forward velocity and target over all
     steps of envs alive), ``task_reward``, ``style_reward`` (per step).
     With ``rrd`` the first environment's trajectory (``steps + 1`` frames, the
-    reset state first) is written there as a rerun recording (:mod:`trainer.record`).
+    reset state first) is written there as a rerun recording (:mod:`trainer.evaluation.record`).
     """
     ck = checkpoint.load(checkpoint_path)
-    cfg = TrainConfig.from_dict(ck["config"], "checkpoint")
-    cfg.env.num_envs = num_envs
-    cfg.env.rsi_prob = rsi_prob
-    cfg.train.seed = seed
-    cfg.train.device = "cpu"
-    tr = Trainer(cfg, dataset, ck["robot"])
-    tr.ppo.load_state_dict(ck["ppo"])
-    tr.amp.load_state_dict(ck["amp"])
+    tr = _checked_trainer(ck, dataset, num_envs=num_envs, rsi_prob=rsi_prob, seed=seed)
     env, ac = tr.env, tr.actor_critic
     if skill is not None:
         names = list(ck["skill_names"])
         if skill not in names:
             raise MotionkitError(f"unknown skill {skill!r} (the policy's skills: {', '.join(names)})", checkpoint_path)
-        env.skill_choices = np.array([names.index(skill)], dtype=np.int64)
-        env._skill_choices_x = env._x(env.skill_choices)
-    env.always_terminal_value_obs = True
-    obs, _ = env.reset()
+        env.restrict_skills([names.index(skill)])
+    env.reset()
     recorder = None
     if rrd is not None or png is not None:
-        from trainer.record import RolloutRecorder
+        from trainer.evaluation.record import RolloutRecorder
 
         for out in (rrd, png):
             if out is not None and Path(out).exists() and not force:
@@ -700,16 +642,54 @@ def rollout_stats(
     names = tr.ds.skill_names
     acc = {s: {"episodes": 0, "falls": 0, "running": 0, "lengths": [], "vx": [], "vx_target": [], "task": [],
                "style": []} for s in range(len(names))}
-    for _ in range(steps):
-        skill = env.skill.copy()
-        vt = env.target_vel[:, 0].copy()
-        a = ac.act_inference(obs) if deterministic else ac.distribution(obs).sample()
-        obs, _, task, dones, timeouts, info = env.step(a)
+    _run_policy_check(tr, acc, steps, deterministic, recorder)
+    total = {k: sum((acc[s][k] for s in acc), [] if isinstance(acc[0][k], list) else 0) for k in acc[0]}
+    out = {"iteration": ck["iteration"], "skills": {names[s]: _check_summary(acc[s]) for s in acc},
+           "all": _check_summary(total)}
+    if recorder is not None and rrd is not None:
+        out["rrd"] = str(recorder.write(rrd, force=force))
+        out["rrd_frames"] = recorder.num_frames
+    if recorder is not None and png is not None:
+        out["png"] = str(recorder.write_png(png, every=png_every, force=force,
+                                            title=f"{env.robot.name}, iteration {ck['iteration']}, env 0"))
+    return out
+
+
+def _checked_trainer(ck: dict[str, Any], dataset: str | Path, *, num_envs: int, rsi_prob: float,
+                     seed: int) -> Trainer:
+    """An in-memory Trainer of the checkpoint's configuration (its env, reward table and discriminator), on the
+    CPU, with the checkpoint's networks."""
+    cfg = TrainConfig.from_dict(ck["config"], "checkpoint")
+    cfg.env.num_envs = num_envs
+    cfg.env.rsi_prob = rsi_prob
+    cfg.train.seed = seed
+    cfg.train.device = "cpu"
+    tr = Trainer(cfg, dataset, ck["robot"])
+    tr.ppo.load_state_dict(ck["ppo"])
+    tr.amp.load_state_dict(ck["amp"])
+    return tr
+
+
+def _run_policy_check(tr: Trainer, acc: dict[int, dict[str, Any]], steps: int, deterministic: bool,
+                      recorder: Any) -> None:
+    """``steps`` control steps of the policy; per skill (of each step's command) the velocities, targets,
+    task and style rewards of every step, and the finished and (at the end) running episodes into ``acc``."""
+    env, ac = tr.env, tr.actor_critic
+    act = ac.act_inference if deterministic else (lambda obs: ac.distribution(obs).sample())
+    commands = []  # the command of each step, read before it
+
+    def command(t: int) -> None:
+        commands.append(env.command())
+
+    for st in policy_steps(env, act, steps, command=command):
+        skill, target = commands.pop()
+        vt, info = target[:, 0], st.info
         if recorder is not None:
             recorder.sample()
+        task = tr.reward.task(info)
         feats, cond = tr._split(info["amp_obs"])
         style = tr.amp.style_reward(feats, cond).numpy()
-        vx = info["terminal_value_obs"][:, (env.layout.history - 1) * env.layout.value_frame + env.layout.policy_frame]
+        vx = info["base_velocity"][:, 0]
         for s in acc:
             m = skill == s
             acc[s]["vx"] += vx.numpy()[m].tolist()
@@ -720,32 +700,24 @@ def rollout_stats(
             acc[int(s)]["episodes"] += 1
             acc[int(s)]["falls"] += int(not to)
             acc[int(s)]["lengths"].append(int(length))
+    skill, _ = env.command()
     for i in range(env.num_envs):  # running episodes count with their current length, and as not fallen
-        acc[int(env.skill[i])]["lengths"].append(int(env.episode_step[i]))
-        acc[int(env.skill[i])]["running"] += 1
+        acc[int(skill[i])]["lengths"].append(int(env.episode_step[i]))
+        acc[int(skill[i])]["running"] += 1
 
-    def summary(d: dict[str, Any]) -> dict[str, float]:
-        n_ep = d["episodes"] + 0
-        return {
-            "episodes": n_ep,
-            "mean_episode_length": float(np.mean(d["lengths"])) if d["lengths"] else float("nan"),
-            # falls among all episodes, the ones still running at the end included: finished episodes alone
-            # are mostly falls when the rollout is shorter than an episode (time-outs come only at its end)
-            "fall_rate": d["falls"] / (n_ep + d["running"]) if n_ep + d["running"] else float("nan"),
-            "running": d["running"],
-            "vx": float(np.mean(d["vx"])) if d["vx"] else float("nan"),
-            "vx_target": float(np.mean(d["vx_target"])) if d["vx_target"] else float("nan"),
-            "task_reward": float(np.mean(d["task"])) if d["task"] else float("nan"),
-            "style_reward": float(np.mean(d["style"])) if d["style"] else float("nan"),
-        }
 
-    total = {k: sum((acc[s][k] for s in acc), [] if isinstance(acc[0][k], list) else 0) for k in acc[0]}
-    out = {"iteration": ck["iteration"], "skills": {names[s]: summary(acc[s]) for s in acc},
-           "all": summary(total)}
-    if recorder is not None and rrd is not None:
-        out["rrd"] = str(recorder.write(rrd, force=force))
-        out["rrd_frames"] = recorder.num_frames
-    if recorder is not None and png is not None:
-        out["png"] = str(recorder.write_png(png, every=png_every, force=force,
-                                            title=f"{env.robot.name}, iteration {ck['iteration']}, env 0"))
-    return out
+def _check_summary(d: dict[str, Any]) -> dict[str, float]:
+    """One skill's (or all skills') policy-check numbers from its accumulated lists and counts."""
+    n_ep = d["episodes"] + 0
+    return {
+        "episodes": n_ep,
+        "mean_episode_length": float(np.mean(d["lengths"])) if d["lengths"] else float("nan"),
+        # falls among all episodes, the ones still running at the end included: finished episodes alone
+        # are mostly falls when the rollout is shorter than an episode (time-outs come only at its end)
+        "fall_rate": d["falls"] / (n_ep + d["running"]) if n_ep + d["running"] else float("nan"),
+        "running": d["running"],
+        "vx": float(np.mean(d["vx"])) if d["vx"] else float("nan"),
+        "vx_target": float(np.mean(d["vx_target"])) if d["vx_target"] else float("nan"),
+        "task_reward": float(np.mean(d["task"])) if d["task"] else float("nan"),
+        "style_reward": float(np.mean(d["style"])) if d["style"] else float("nan"),
+    }
