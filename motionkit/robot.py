@@ -9,41 +9,25 @@ from __future__ import annotations
 
 import fnmatch
 import os
-import tomllib
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import mujoco
 import numpy as np
 
 from motionkit import paths
 from motionkit.errors import ConfigError
-
-_TOP_KEYS = {
-    "name", "model", "scene", "root_body", "torso_body", "description",
-    "joints", "groups", "nominal", "pd", "feet", "hands", "termination", "sim", "scale", "ik", "limits",
-    "gait",
-}
-_TARGET_KEYS = {
-    "name", "body", "keypoint", "position_weight", "orientation_weight", "offset",
-    "relative_to", "anchor", "robot_anchor", "limb", "min_lateral",
-}
+from motionkit.typed_config import build, read_toml
 
 
 # MuJoCo integrators a robot.toml may name in [sim] integrator. The default is implicitfast: the PD
 # servos' damping (bias -kd qdot) is integrated implicitly, which keeps light joints stable where
 # explicit Euler needs kd dt / M < ~2 (BHL's ankle roll has 15.5 at 1/180 s; docs/robot_toml.md).
-INTEGRATORS = ("euler", "implicitfast", "implicit", "rk4")
+Integrator = Literal["euler", "implicitfast", "implicit", "rk4"]
+INTEGRATORS: tuple[str, ...] = Integrator.__args__
 DEFAULT_INTEGRATOR = "implicitfast"
-
-
-def _integrator(sim: dict[str, Any], toml_path: Path) -> str:
-    value = sim.get("integrator", DEFAULT_INTEGRATOR)
-    if value not in INTEGRATORS:
-        raise ConfigError(f"[sim] integrator must be one of {', '.join(INTEGRATORS)}, not {value!r}", toml_path)
-    return str(value)
 
 
 # Gait measurement (motionkit.quality.gait_statistics): a touchdown counts as a step only after the
@@ -59,21 +43,31 @@ DEFAULT_STEP_CLEARANCE = 0.02
 DEFAULT_CONTACT_HEIGHT = 0.005
 
 
-def _contact_height(gait: dict[str, Any], toml_path: Path) -> float:
-    v = gait.get("contact_height", DEFAULT_CONTACT_HEIGHT)
-    if not isinstance(v, (int, float)) or not 0.0 <= float(v) < 0.1:
-        raise ConfigError(f"[gait] contact_height must be a height in [0, 0.1) m, got {v!r}", toml_path)
-    return float(v)
+def _check_targets(targets: "tuple[IKTarget, ...]", toml_path: Path) -> None:
+    """What the typed reader cannot see: unique names, and the targets a target refers to."""
+    names = [t.name for t in targets]
+    if len(set(names)) != len(names):
+        raise ConfigError("[[ik.targets]] names must be unique", toml_path)
+    for t in targets:
+        if t.relative_to is not None:
+            if t.relative_to not in names:
+                raise ConfigError(f"target '{t.name}': relative_to '{t.relative_to}' is not a target", toml_path)
+            if t.anchor is None or t.robot_anchor is None:
+                raise ConfigError(f"target '{t.name}': relative targets need anchor and robot_anchor", toml_path)
+        if t.limb is not None:
+            if t.limb[0] not in names or t.limb[1] not in names:
+                raise ConfigError(f"target '{t.name}': limb must be [root_target, end_target, root_body, "
+                                  "end_body] with two target names", toml_path)
+            if t.relative_to is not None:
+                raise ConfigError(f"target '{t.name}': limb and relative_to exclude each other", toml_path)
 
 
-def _step_clearance(gait: dict[str, Any], toml_path: Path) -> float:
-    bad = set(gait) - {"step_clearance", "contact_height"}
-    if bad:
-        raise ConfigError(f"[gait]: unknown keys {sorted(bad)}", toml_path)
-    v = gait.get("step_clearance", DEFAULT_STEP_CLEARANCE)
-    if not isinstance(v, (int, float)) or not 0.0 < float(v) < 0.5:
-        raise ConfigError(f"[gait] step_clearance must be a height in (0, 0.5) m, got {v!r}", toml_path)
-    return float(v)
+def _check_gait(gait: "_Gait", toml_path: Path) -> None:
+    if not 0.0 <= gait.contact_height < 0.1:
+        raise ConfigError(f"gait.contact_height must be a height in [0, 0.1) m, got {gait.contact_height!r}", toml_path)
+    if not 0.0 < gait.step_clearance < 0.5:
+        raise ConfigError(f"gait.step_clearance must be a height in (0, 0.5) m, got {gait.step_clearance!r}",
+                          toml_path)
 
 
 @dataclass(frozen=True)
@@ -101,7 +95,7 @@ class IKTarget:
     name: str
     body: str
     keypoint: str
-    position_weight: float
+    position_weight: float = 1.0
     orientation_weight: float = 0.0
     offset: tuple[float, float, float] | None = None
     relative_to: str | None = None
@@ -119,7 +113,9 @@ class IKTarget:
 
 @dataclass(frozen=True)
 class IKSettings:
-    targets: tuple[IKTarget, ...]
+    """robot.toml ``[ik]``: the solver settings and its ``[[ik.targets]]``."""
+
+    targets: tuple[IKTarget, ...] = ()
     posture_weight: float = 0.05
     # joint-name glob -> posture weight for those joints (e.g. stiff passive springs), default posture_weight
     posture_weights: dict[str, float] = field(default_factory=dict)
@@ -159,10 +155,82 @@ class Foot:
 
 @dataclass(frozen=True)
 class ScaleRule:
-    rule: str = "leg_length"  # leg_length | height (pelvis height ratio) | fixed
+    rule: Literal["leg_length", "height", "fixed"] = "leg_length"  # height: pelvis height ratio
     bodies: tuple[str, str] | None = None
-    at: str = "zero"  # zero | nominal
+    at: Literal["zero", "nominal"] = "zero"
     factor: float | None = None  # for rule = "fixed"
+
+
+# The tables of robot.toml as the typed reader (motionkit.typed_config) reads them; RobotSpec._from_file
+# turns them into a RobotSpec. Schema: docs/robot_toml.md.
+@dataclass(frozen=True)
+class _Joints:
+    passive: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class _Nominal:
+    root_height: float
+    joints: dict[str, float | tuple[float, ...]] = field(default_factory=dict)  # hinge/slide: angle; ball: wxyz
+
+
+@dataclass(frozen=True)
+class _PD:
+    kp: dict[str, float] = field(default_factory=dict)  # joint-name glob -> gain, first match wins
+    kd: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _Foot:
+    body: str
+    points: tuple[tuple[float, float, float], ...]  # sole points in the body frame
+
+
+@dataclass(frozen=True)
+class _Termination:
+    min_root_height: float | None = None
+    max_tilt_deg: float | None = None
+    ground_contact_allowed: list[str] | None = None
+
+
+@dataclass(frozen=True)
+class _Sim:
+    timestep: float = 0.005
+    substeps: int = 6
+    integrator: Integrator = DEFAULT_INTEGRATOR
+
+
+@dataclass(frozen=True)
+class _Gait:
+    step_clearance: float = DEFAULT_STEP_CLEARANCE
+    contact_height: float = DEFAULT_CONTACT_HEIGHT
+
+
+@dataclass(frozen=True)
+class _Limits:
+    velocity: dict[str, float] = field(default_factory=lambda: {"*": 20.0})
+
+
+@dataclass(frozen=True)
+class _RobotFile:
+    name: str
+    model: str
+    root_body: str
+    nominal: _Nominal
+    scene: str | None = None  # default: model
+    torso_body: str | None = None  # default: root_body
+    description: str = ""
+    joints: _Joints = _Joints()
+    groups: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    pd: _PD = _PD()
+    feet: dict[str, _Foot] = field(default_factory=dict)
+    hands: dict[str, str] = field(default_factory=dict)
+    termination: _Termination = _Termination()
+    sim: _Sim = _Sim()
+    scale: ScaleRule = ScaleRule()
+    ik: IKSettings | None = None
+    limits: _Limits = _Limits()
+    gait: _Gait = _Gait()
 
 
 @dataclass
@@ -219,111 +287,48 @@ class RobotSpec:
             raise ConfigError(
                 f"unknown robot '{name_or_path}' (known: {', '.join(available()) or 'none'})", toml_path
             )
-        try:
-            raw = tomllib.loads(toml_path.read_text())
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"invalid TOML: {e}", toml_path) from None
-        try:
-            spec = cls._from_dict(raw, toml_path)
-        except KeyError as e:
-            raise ConfigError(f"missing key {e}", toml_path) from None
+        raw = read_toml(toml_path)
+        spec = cls._from_dict(raw, toml_path)
         spec._check_names(toml_path)
         return spec
 
     @classmethod
     def _from_dict(cls, raw: dict[str, Any], toml_path: Path) -> "RobotSpec":
-        unknown = set(raw) - _TOP_KEYS
-        if unknown:
-            raise ConfigError(f"unknown keys {sorted(unknown)}", toml_path)
-        d = toml_path.parent
-        feet = {
-            side: Foot(body=f["body"], points=np.asarray(f["points"], dtype=float).reshape(-1, 3))
-            for side, f in raw.get("feet", {}).items()
-        }
-        if set(feet) != {"left", "right"}:
+        """The spec of a parsed robot.toml: keys and types checked by the typed reader (one error naming the
+        file and the dotted key), then the checks between keys."""
+        f: _RobotFile = build(_RobotFile, raw, toml_path)
+        if set(f.feet) != {"left", "right"}:
             raise ConfigError("[feet] needs exactly 'left' and 'right'", toml_path)
-        sim = raw.get("sim", {})
-        sc = raw.get("scale", {})
-        scale = ScaleRule(
-            rule=sc.get("rule", "leg_length"),
-            bodies=tuple(sc["bodies"]) if "bodies" in sc else None,
-            at=sc.get("at", "zero"),
-            factor=sc.get("factor"),
-        )
-        if scale.rule not in ("leg_length", "height", "fixed"):
-            raise ConfigError(f"[scale] rule must be leg_length, height or fixed, not '{scale.rule}'", toml_path)
-        ik = None
-        if "ik" in raw:
-            ikr = dict(raw["ik"])
-            targets = []
-            for t in ikr.pop("targets", []):
-                bad = set(t) - _TARGET_KEYS
-                if bad:
-                    raise ConfigError(f"[[ik.targets]] '{t.get('name')}': unknown keys {sorted(bad)}", toml_path)
-                anchor = t.get("anchor")
-                targets.append(
-                    IKTarget(
-                        name=t["name"],
-                        body=t["body"],
-                        keypoint=t["keypoint"],
-                        position_weight=float(t.get("position_weight", 1.0)),
-                        orientation_weight=float(t.get("orientation_weight", 0.0)),
-                        offset=tuple(t["offset"]) if "offset" in t else None,
-                        relative_to=t.get("relative_to"),
-                        anchor=anchor,
-                        robot_anchor=t.get("robot_anchor"),
-                        limb=tuple(t["limb"]) if "limb" in t else None,
-                        min_lateral=float(t["min_lateral"]) if "min_lateral" in t else None,
-                    )
-                )
-            names = [t.name for t in targets]
-            if len(set(names)) != len(names):
-                raise ConfigError("[[ik.targets]] names must be unique", toml_path)
-            for t in targets:
-                if t.relative_to is not None:
-                    if t.relative_to not in names:
-                        raise ConfigError(f"target '{t.name}': relative_to '{t.relative_to}' is not a target", toml_path)
-                    if t.anchor is None or t.robot_anchor is None:
-                        raise ConfigError(f"target '{t.name}': relative targets need anchor and robot_anchor", toml_path)
-                if t.limb is not None:
-                    if len(t.limb) != 4 or t.limb[0] not in names or t.limb[1] not in names:
-                        raise ConfigError(f"target '{t.name}': limb must be [root_target, end_target, root_body, "
-                                          "end_body] with two target names", toml_path)
-                    if t.relative_to is not None:
-                        raise ConfigError(f"target '{t.name}': limb and relative_to exclude each other", toml_path)
-            known = {"posture_weight", "posture_weights", "smooth_hz", "refine_weight", "refine_iterations", "damping", "iterations", "max_iterations", "step_tolerance",
-                     "first_frame_iterations",
-                     "swing_orientation_factor", "stance_position_factor", "weight_smooth_hz", "max_foot_pitch", "swing_clearance", "knee_weight", "self_collision_pairs"}
-            bad = set(ikr) - known
-            if bad:
-                raise ConfigError(f"[ik]: unknown keys {sorted(bad)}", toml_path)
-            ik = IKSettings(targets=tuple(targets), **ikr)
-        nominal = raw.get("nominal", {})
+        _check_gait(f.gait, toml_path)
+        if f.ik is not None:
+            _check_targets(f.ik.targets, toml_path)
+        d = toml_path.parent
         return cls(
-            name=raw["name"],
+            name=f.name,
             directory=d,
-            model_file=d / raw["model"],
-            scene_file=d / raw.get("scene", raw["model"]),
-            root_body=raw["root_body"],
-            torso_body=raw.get("torso_body", raw["root_body"]),
-            passive_joints=tuple(raw.get("joints", {}).get("passive", [])),
-            groups={k: tuple(v) for k, v in raw.get("groups", {}).items()},
-            nominal_root_height=float(nominal["root_height"]),
-            nominal_joints={k: (tuple(float(x) for x in v) if isinstance(v, list) else float(v))
-                            for k, v in nominal.get("joints", {}).items()},
-            kp=dict(raw.get("pd", {}).get("kp", {})),
-            kd=dict(raw.get("pd", {}).get("kd", {})),
-            feet=feet,
-            hands=dict(raw.get("hands", {})),
-            termination=dict(raw.get("termination", {})),
-            timestep=float(sim.get("timestep", 0.005)),
-            substeps=int(sim.get("substeps", 6)),
-            integrator=_integrator(sim, toml_path),
-            step_clearance=_step_clearance(raw.get("gait", {}), toml_path),
-            contact_height=_contact_height(raw.get("gait", {}), toml_path),
-            scale=scale,
-            ik=ik,
-            velocity_limit=dict(raw.get("limits", {}).get("velocity", {"*": 20.0})),
+            model_file=d / f.model,
+            scene_file=d / (f.scene if f.scene is not None else f.model),
+            root_body=f.root_body,
+            torso_body=f.torso_body if f.torso_body is not None else f.root_body,
+            passive_joints=f.joints.passive,
+            groups=f.groups,
+            nominal_root_height=f.nominal.root_height,
+            nominal_joints=f.nominal.joints,
+            kp=f.pd.kp,
+            kd=f.pd.kd,
+            feet={side: Foot(body=ft.body, points=np.asarray(ft.points, dtype=float).reshape(-1, 3))
+                  for side, ft in f.feet.items()},
+            hands=f.hands,
+            # only the keys the file gives (the env's defaults stand for the others)
+            termination={k: getattr(f.termination, k) for k in raw.get("termination", {})},
+            timestep=f.sim.timestep,
+            substeps=f.sim.substeps,
+            integrator=f.sim.integrator,
+            step_clearance=f.gait.step_clearance,
+            contact_height=f.gait.contact_height,
+            scale=f.scale,
+            ik=f.ik,
+            velocity_limit=f.limits.velocity,
             raw=raw,
         )
 

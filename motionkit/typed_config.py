@@ -4,7 +4,9 @@
 A table is a dataclass; a field's annotation is its type: ``bool``, ``int``, ``float``, ``str``, a
 ``Literal[...]`` of allowed strings, ``X | None`` (the TOML string ``"none"`` or a missing value is None),
 ``tuple[float, ...]`` / ``tuple[int, int]`` (TOML arrays), ``list[X]``, ``dict[str, X]`` or a nested
-dataclass (a sub-table). An unknown key or a value of the wrong type is one :class:`ConfigError` naming
+dataclass (a sub-table; an array of tables is ``tuple[Table, ...]``, its entries named ``key[0]``, ...).
+:func:`apply_table` writes a table into an existing instance (layered trainer configs), :func:`build`
+makes a new one (frozen dataclasses, required fields: ``missing key``). An unknown key or a value of the wrong type is one :class:`ConfigError` naming
 the file and the dotted key, e.g. ``paper.toml: env.backend: expected one of mujoco, warp, got 'mjx'``.
 """
 
@@ -62,6 +64,27 @@ def from_table(cls: type, raw: dict[str, Any], where: str | Path | None, name: s
     return obj
 
 
+def build(cls: type, raw: Any, where: str | Path | None, name: str = "") -> Any:
+    """``cls(**values)`` from the TOML table ``raw``: every key checked and coerced, a field ``raw`` lacks keeps
+    its default, a field without a default that ``raw`` lacks is ``missing key <name.field>``. Unlike
+    :func:`from_table` this builds frozen dataclasses and ones with required fields."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{name or 'the file'} must be a table, got {raw!r}", where)
+    hints = field_types(cls)
+    fields = [f for f in dataclasses.fields(cls) if f.init]
+    names = [f.name for f in fields]
+    values = {}
+    for key, value in raw.items():
+        full = f"{name}.{key}" if name else key
+        if key not in names:
+            raise ConfigError(f"unknown key {full} (known: {', '.join(sorted(names))})", where)
+        values[key] = coerce(value, hints[key], full, where)
+    for f in fields:
+        if f.name not in values and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigError(f"missing key {name + '.' if name else ''}{f.name}", where)
+    return cls(**values)
+
+
 def coerce(value: Any, tp: Any, key: str, where: str | Path | None) -> Any:
     """``value`` (parsed TOML) as an instance of the annotation ``tp``; ConfigError naming ``key`` otherwise."""
     origin, args = get_origin(tp), get_args(tp)
@@ -104,6 +127,9 @@ def coerce(value: Any, tp: Any, key: str, where: str | Path | None) -> Any:
             raise ConfigError(f"{key}: expected {len(args)} values, got {list(value)!r}", where)
         item = args[0] if args else Any
         what = {int: "a list of integers", float: "a list of numbers"}.get(item)
+        if dataclasses.is_dataclass(item):  # an array of tables: each named by its index, key[0], key[1], ...
+            out = [coerce(v, item, f"{key}[{i}]", where) for i, v in enumerate(value)]
+            return tuple(out) if origin is tuple else out
         try:
             out = [coerce(v, item, key, where) for v in value]
         except ConfigError:
@@ -118,7 +144,7 @@ def coerce(value: Any, tp: Any, key: str, where: str | Path | None) -> Any:
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise ConfigError(f"{key}: expected a table, got {value!r}", where)
-        return from_table(tp, value, where, key)
+        return build(tp, value, where, key)
     if tp is Any:
         return value
     raise TypeError(f"{key}: unsupported annotation {tp!r}")
