@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from motionkit import paths
 from motionkit.errors import ConfigError
-
-_CLIP_KEYS = {"name", "file", "skeleton", "skill", "frames", "optional"}
+from motionkit.typed_config import build, read_toml
 
 
 @dataclass(frozen=True)
@@ -27,6 +25,24 @@ class ClipEntry:
 
 
 @dataclass(frozen=True)
+class _Clip:
+    """One ``[[clip]]`` as written (``file`` relative to the manifest's folder)."""
+
+    name: str
+    file: str
+    skeleton: str
+    skill: str
+    frames: tuple[int, int] | None = None
+    optional: bool = False
+
+
+@dataclass(frozen=True)
+class _ManifestFile:
+    clip: tuple[_Clip, ...] = ()
+    standins: dict[str, str] = field(default_factory=dict)  # paper skill -> shipped skill label
+
+
+@dataclass(frozen=True)
 class Manifest:
     path: Path
     clips: tuple[ClipEntry, ...]
@@ -37,36 +53,18 @@ class Manifest:
         path = Path(path) if path is not None else paths.raw_mocap_dir() / "clips.toml"
         if not path.is_file():
             return cls(path=path, clips=(), standins={})
-        try:
-            raw = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"invalid TOML: {e}", path) from None
+        f: _ManifestFile = build(_ManifestFile, read_toml(path), path)
         clips = []
-        for c in raw.get("clip", []):
-            bad = set(c) - _CLIP_KEYS
-            if bad:
-                raise ConfigError(f"clip '{c.get('name')}': unknown keys {sorted(bad)}", path)
-            for key in ("name", "file", "skeleton", "skill"):
-                if key not in c:
-                    raise ConfigError(f"a [[clip]] entry lacks '{key}'", path)
-            frames = c.get("frames")
-            if frames is not None and (len(frames) != 2 or frames[0] < 0 or frames[1] <= frames[0]):
-                raise ConfigError(f"clip '{c['name']}': frames must be [start, end) with 0 <= start < end", path)
-            clips.append(
-                ClipEntry(
-                    name=c["name"],
-                    file=(path.parent / c["file"]).resolve(),
-                    skeleton=c["skeleton"],
-                    skill=c["skill"],
-                    frames=tuple(frames) if frames else None,
-                    optional=bool(c.get("optional", False)),
-                )
-            )
+        for k, c in enumerate(f.clip):
+            if c.frames is not None and not 0 <= c.frames[0] < c.frames[1]:
+                raise ConfigError(f"clip[{k}].frames ({c.name}) must be [start, end) with 0 <= start < end", path)
+            clips.append(ClipEntry(name=c.name, file=(path.parent / c.file).resolve(), skeleton=c.skeleton,
+                                   skill=c.skill, frames=c.frames, optional=c.optional))
         names = [c.name for c in clips]
         dup = {n for n in names if names.count(n) > 1}
         if dup:
             raise ConfigError(f"duplicate clip names {sorted(dup)}", path)
-        return cls(path=path, clips=tuple(clips), standins=dict(raw.get("standins", {})))
+        return cls(path=path, clips=tuple(clips), standins=dict(f.standins))
 
     def by_file(self, file: str | Path) -> ClipEntry | None:
         f = Path(file).resolve()

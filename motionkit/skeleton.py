@@ -16,6 +16,7 @@ import tomllib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -23,6 +24,7 @@ from motionkit.bvh import Y_UP_TO_Z_UP, Motion, check_body_height, read_bvh, rea
 from motionkit.errors import BVHError, ConfigError, MotionkitError
 from motionkit.paths import skeletons_dir
 from motionkit.rotations import euler_to_matrix
+from motionkit.typed_config import build
 
 #: Canonical keypoints, in the order :class:`Keypoints` stores them.
 KEYPOINTS: tuple[str, ...] = (
@@ -52,7 +54,21 @@ REQUIRED_KEYPOINTS: tuple[str, ...] = tuple(k for k in KEYPOINTS if k not in OPT
 #: Metres per file unit for the named units a map may give.
 UNITS: dict[str, float] = {"inch": 0.0254, "cm": 0.01, "mm": 0.001, "m": 1.0}
 
-_TOP_KEYS = {"name", "description", "unit", "up", "keypoints", "offsets", "rest_rotation", "detect"}
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class _MapFile:
+    """A skeleton map as written (docs/skeletons.md), read by motionkit.typed_config."""
+
+    name: str
+    unit: str | float  # a name of UNITS or metres per file unit
+    up: Literal["y", "z"]
+    keypoints: dict[str, str]  # keypoint -> BVH joint
+    detect: tuple[str, ...]  # joint names that identify the source
+    description: str = ""
+    offsets: dict[str, Vec3] = field(default_factory=dict)  # keypoint -> file units
+    rest_rotation: dict[str, Vec3] = field(default_factory=dict)  # joint -> deg
 
 
 def _key_line(text: str, key: str) -> int | None:
@@ -64,12 +80,9 @@ def _key_line(text: str, key: str) -> int | None:
     return None
 
 
-def _vec3(value: object) -> tuple[float, float, float] | None:
-    if not isinstance(value, list) or len(value) != 3:
-        return None
-    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
-        return None
-    return (float(value[0]), float(value[1]), float(value[2]))
+def _leaf(key: str) -> str:
+    """The last name of a dotted key (``offsets.pelvis`` -> ``pelvis``) for :func:`_key_line`."""
+    return key.rsplit(".", 1)[-1].split("[", 1)[0]
 
 
 @dataclass
@@ -129,72 +142,49 @@ class SkeletonMap:
         def err(message: str, key: str | None = None) -> ConfigError:
             return ConfigError(message, path, _key_line(text, key) if key else None)
 
-        for key in data:
-            if key not in _TOP_KEYS:
-                raise err(f"unknown key {key!r} (allowed: {', '.join(sorted(_TOP_KEYS))})", key)
+        try:
+            f: _MapFile = build(_MapFile, data, path)
+        except ConfigError as e:  # the typed reader's error, with the line of the key it names
+            key = getattr(e, "key", "")
+            raise err(e.message, _leaf(key) if key else None) from None
 
-        name = data.get("name")
-        if not isinstance(name, str) or not name:
+        name, description, up, kps = f.name, f.description, f.up, f.keypoints
+        if not name:
             raise err("'name' must be a non-empty string", "name")
         if name != path.stem:
             raise err(f"name {name!r} does not match the file name {path.name!r}", "name")
-        description = data.get("description", "")
-        if not isinstance(description, str):
-            raise err("'description' must be a string", "description")
 
-        if "unit" not in data:
-            raise err(f"missing 'unit' ({', '.join(UNITS)} or metres per unit)")
-        unit = data["unit"]
+        unit = f.unit
         if isinstance(unit, str):
             if unit not in UNITS:
                 raise err(f"unknown unit {unit!r} (use {', '.join(UNITS)} or metres per unit)", "unit")
             scale = UNITS[unit]
-        elif isinstance(unit, (int, float)) and not isinstance(unit, bool) and math.isfinite(unit) and unit > 0:
-            scale = float(unit)
+        elif math.isfinite(unit) and unit > 0:
+            scale = unit
         else:
             raise err(f"'unit' must be one of {', '.join(UNITS)} or a positive number of metres", "unit")
 
-        up = data.get("up")
-        if up not in ("y", "z"):
-            raise err(f"'up' must be \"y\" or \"z\", got {up!r}", "up" if "up" in data else None)
-
-        kps = data.get("keypoints")
-        if not isinstance(kps, dict):
-            raise err("missing [keypoints] table", "keypoints")
         for k, v in kps.items():
             if k not in KEYPOINTS:
                 raise err(f"unknown keypoint {k!r} in [keypoints] (known: {', '.join(KEYPOINTS)})", k)
-            if not isinstance(v, str) or not v:
+            if not v:
                 raise err(f"keypoint {k!r} must name a BVH joint (a string)", k)
         missing = [k for k in REQUIRED_KEYPOINTS if k not in kps]
         if missing:
             raise err(f"[keypoints] lacks required keypoints: {', '.join(missing)}", "keypoints")
 
-        offsets: dict[str, tuple[float, float, float]] = {}
-        raw = data.get("offsets", {})
-        if not isinstance(raw, dict):
-            raise err("'offsets' must be a table", "offsets")
-        for k, v in raw.items():
+        for k, vec in f.offsets.items():
             if k not in kps:
                 raise err(f"[offsets] names {k!r}, which is not a keypoint in [keypoints]", k)
-            vec = _vec3(v)
-            if vec is None:
-                raise err(f"[offsets] {k} must be [x, y, z] numbers (file units)", k)
-            offsets[k] = vec
+            if not all(map(math.isfinite, vec)):
+                raise err(f"offsets.{k} must be finite numbers (file units), got {list(vec)}", k)
+        for j, vec in f.rest_rotation.items():
+            if not all(map(math.isfinite, vec)):
+                raise err(f"rest_rotation.{j} must be finite degrees, got {list(vec)}", j)
 
-        rest: dict[str, tuple[float, float, float]] = {}
-        raw = data.get("rest_rotation", {})
-        if not isinstance(raw, dict):
-            raise err("'rest_rotation' must be a table", "rest_rotation")
-        for j, v in raw.items():
-            vec = _vec3(v)
-            if vec is None:
-                raise err(f"[rest_rotation] {j} must be [rx, ry, rz] degrees", j)
-            rest[j] = vec
-
-        det = data.get("detect")
-        if not isinstance(det, list) or not det or not all(isinstance(x, str) and x for x in det):
-            raise err("'detect' must be a non-empty list of BVH joint names", "detect" if "detect" in data else None)
+        det = list(f.detect)
+        if not det or not all(det):
+            raise err("'detect' must be a non-empty list of BVH joint names", "detect")
 
         return cls(
             name=name,
@@ -203,9 +193,9 @@ class SkeletonMap:
             scale=scale,
             up=up,
             keypoints=dict(kps),
-            offsets=offsets,
-            rest_rotation=rest,
-            detect_joints=list(det),
+            offsets=dict(f.offsets),
+            rest_rotation=dict(f.rest_rotation),
+            detect_joints=det,
             path=path,
         )
 

@@ -24,6 +24,13 @@ from motionkit.errors import ConfigError
 NONE = "none"  # how a None value is written in TOML
 
 
+def _error(message: str, where: str | Path | None, key: str) -> ConfigError:
+    """A ConfigError whose ``key`` attribute is the dotted key it names (for readers that add a line number)."""
+    err = ConfigError(message, where)
+    err.key = key  # type: ignore[attr-defined]
+    return err
+
+
 def read_toml(path: str | Path) -> dict[str, Any]:
     """A TOML file as a dict; invalid TOML is one ConfigError naming the file."""
     p = Path(path)
@@ -47,11 +54,11 @@ def apply_table(obj: Any, raw: dict[str, Any], where: str | Path | None, name: s
     for key, value in raw.items():
         full = f"{name}.{key}" if name else key
         if key not in hints or key not in names:
-            raise ConfigError(f"unknown key {full} (known: {', '.join(sorted(names))})", where)
+            raise _error(f"unknown key {full} (known: {', '.join(sorted(names))})", where, full)
         current = getattr(obj, key)
         if dataclasses.is_dataclass(current):
             if not isinstance(value, dict):
-                raise ConfigError(f"{full} must be a table", where)
+                raise _error(f"{full} must be a table", where, full)
             apply_table(current, value, where, full)
         else:
             setattr(obj, key, coerce(value, hints[key], full, where))
@@ -69,7 +76,7 @@ def build(cls: type, raw: Any, where: str | Path | None, name: str = "") -> Any:
     its default, a field without a default that ``raw`` lacks is ``missing key <name.field>``. Unlike
     :func:`from_table` this builds frozen dataclasses and ones with required fields."""
     if not isinstance(raw, dict):
-        raise ConfigError(f"{name or 'the file'} must be a table, got {raw!r}", where)
+        raise _error(f"{name or 'the file'} must be a table, got {raw!r}", where, name)
     hints = field_types(cls)
     fields = [f for f in dataclasses.fields(cls) if f.init]
     names = [f.name for f in fields]
@@ -77,11 +84,11 @@ def build(cls: type, raw: Any, where: str | Path | None, name: str = "") -> Any:
     for key, value in raw.items():
         full = f"{name}.{key}" if name else key
         if key not in names:
-            raise ConfigError(f"unknown key {full} (known: {', '.join(sorted(names))})", where)
+            raise _error(f"unknown key {full} (known: {', '.join(sorted(names))})", where, full)
         values[key] = coerce(value, hints[key], full, where)
     for f in fields:
         if f.name not in values and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise ConfigError(f"missing key {name + '.' if name else ''}{f.name}", where)
+            raise _error(f"missing key {name + '.' if name else ''}{f.name}", where, f"{name + '.' if name else ''}{f.name}")
     return cls(**values)
 
 
@@ -99,32 +106,32 @@ def coerce(value: Any, tp: Any, key: str, where: str | Path | None) -> Any:
                 return coerce(value, a, key, where)
             except ConfigError:
                 continue
-        raise ConfigError(f"{key}: expected {_name(tp)}, got {value!r}", where)
+        raise _error(f"{key}: expected {_name(tp)}, got {value!r}", where, key)
     if origin is Literal:
         if value not in args:
-            raise ConfigError(f"{key}: expected one of {', '.join(map(str, args))}, got {value!r}", where)
+            raise _error(f"{key}: expected one of {', '.join(map(str, args))}, got {value!r}", where, key)
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{key}: expected true/false, got {value!r}", where)
+            raise _error(f"{key}: expected true/false, got {value!r}", where, key)
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
-            raise ConfigError(f"{key}: expected an integer, got {value!r}", where)
+            raise _error(f"{key}: expected an integer, got {value!r}", where, key)
         return int(value)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{key}: expected a number, got {value!r}", where)
+            raise _error(f"{key}: expected a number, got {value!r}", where, key)
         return float(value)
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{key}: expected a string, got {value!r}", where)
+            raise _error(f"{key}: expected a string, got {value!r}", where, key)
         return value
     if origin in (tuple, list):
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key}: expected a list, got {value!r}", where)
+            raise _error(f"{key}: expected a list, got {value!r}", where, key)
         if origin is tuple and args and args[-1] is not Ellipsis and len(args) != len(value):
-            raise ConfigError(f"{key}: expected {len(args)} values, got {list(value)!r}", where)
+            raise _error(f"{key}: expected {len(args)} values, got {list(value)!r}", where, key)
         item = args[0] if args else Any
         what = {int: "a list of integers", float: "a list of numbers"}.get(item)
         if dataclasses.is_dataclass(item):  # an array of tables: each named by its index, key[0], key[1], ...
@@ -135,15 +142,15 @@ def coerce(value: Any, tp: Any, key: str, where: str | Path | None) -> Any:
         except ConfigError:
             if what is None:
                 raise
-            raise ConfigError(f"{key}: expected {what}, got {value!r}", where) from None
+            raise _error(f"{key}: expected {what}, got {value!r}", where, key) from None
         return tuple(out) if origin is tuple else out
     if origin is dict:
         if not isinstance(value, dict):
-            raise ConfigError(f"{key}: expected a table, got {value!r}", where)
+            raise _error(f"{key}: expected a table, got {value!r}", where, key)
         return {str(k): coerce(v, args[1], f"{key}.{k}", where) for k, v in value.items()} if args else dict(value)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
-            raise ConfigError(f"{key}: expected a table, got {value!r}", where)
+            raise _error(f"{key}: expected a table, got {value!r}", where, key)
         return build(tp, value, where, key)
     if tp is Any:
         return value

@@ -98,18 +98,18 @@ def test_unknown_map_name():
 
 BAD_MAPS = {
     # id: (map text, substring of the message, line or None)
-    "unknown_top_key": (tiny_map(extra='colour = "red"'), "unknown key 'colour'", 5),
+    "unknown_top_key": (tiny_map(extra='colour = "red"'), "unknown key colour (known: ", 5),
     "unknown_keypoint": (tiny_map(keypoints={"left_ear": "a"}), "unknown keypoint 'left_ear'", None),
     "missing_required": (tiny_map().replace('left_wrist = "root"\n', ""), "lacks required keypoints: left_wrist", None),
     "bad_unit": (tiny_map().replace('unit = "m"', 'unit = "furlong"'), "unknown unit 'furlong'", 2),
     "negative_unit": (tiny_map().replace('unit = "m"', "unit = -1.0"), "'unit' must be", 2),
-    "missing_unit": (tiny_map().replace('unit = "m"\n', ""), "missing 'unit'", None),
-    "bad_up": (tiny_map().replace('up = "y"', 'up = "x"'), "'up' must be", 3),
+    "missing_unit": (tiny_map().replace('unit = "m"\n', ""), "missing key unit", None),
+    "bad_up": (tiny_map().replace('up = "y"', 'up = "x"'), "up: expected one of y, z, got 'x'", 3),
     "bad_detect": (tiny_map().replace('detect = ["root", "a"]', "detect = []"), "'detect' must be", 4),
     "name_mismatch": (tiny_map(name="other"), "does not match the file name", 1),
-    "bad_offset": (tiny_map(extra="[offsets]\npelvis = [1, 2]"), "[offsets] pelvis must be [x, y, z]", None),
+    "bad_offset": (tiny_map(extra="[offsets]\npelvis = [1, 2]"), "offsets.pelvis: expected 3 values, got [1, 2]", 6),
     "offset_not_keypoint": (tiny_map(extra="[offsets]\nneck = [1, 2, 3]"), "[offsets] names 'neck'", None),
-    "bad_rest_rotation": (tiny_map(extra='[rest_rotation]\na = "x"'), "[rest_rotation] a must be", None),
+    "bad_rest_rotation": (tiny_map(extra='[rest_rotation]\na = "x"'), "rest_rotation.a: expected a list, got 'x'", 6),
     "invalid_toml": ('name = "tiny"\nunit = \n', "invalid TOML", 2),
 }
 

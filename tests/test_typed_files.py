@@ -56,3 +56,60 @@ def test_robot_toml_checks_between_keys_stay(tmp_path):
                    "robot.toml")
     with pytest.raises(ConfigError, match=r"gait.step_clearance must be a height in \(0, 0.5\) m"):
         RobotSpec.load(path)
+
+
+SKELETON = paths.skeletons_dir() / "sfu.toml"
+
+
+@pytest.mark.parametrize("old, new, key, what, line", [
+    ('up = "y"', 'up = "y"\nfront = "z"', "unknown key front", "known: description, detect", 9),
+    ("spine = [0.0, 6.0, 0.0]", 'spine = [0.0, "six", 0.0]', "offsets.spine", "expected a list of numbers", None),
+])
+def test_skeleton_map_errors_name_the_file_and_key(tmp_path, old, new, key, what, line):
+    from motionkit.skeleton import SkeletonMap
+
+    path = _edited(tmp_path, SKELETON, old, new)
+    with pytest.raises(ConfigError) as err:
+        SkeletonMap.load(path)
+    assert str(err.value).startswith(f"{path}:")  # with the key's line where it is known
+    assert key in str(err.value) and what in str(err.value) and "\n" not in str(err.value), str(err.value)
+    if line is not None:
+        assert err.value.line == line
+
+
+MANIFEST = paths.raw_mocap_dir() / "clips.toml"
+
+
+@pytest.mark.parametrize("old, new, key, what", [
+    ('skill = "cat-walk"\noptional = true', 'skill = "cat-walk"\noptional = true\nfps = 120',
+     "unknown key clip[0].fps", "known: file, frames"),
+    ('skill = "cat-walk"\noptional = true', 'skill = "cat-walk"\noptional = "yes"', "clip[0].optional",
+     "expected true/false, got 'yes'"),
+    ('jog = "run-normal"', "jog = 3", "standins.jog", "expected a string, got 3"),
+    ("\n[standins]\n", "\n[standin]\n", "unknown key standin", "known: clip, standins"),
+])
+def test_manifest_errors_name_the_file_and_key(tmp_path, old, new, key, what):
+    from motionkit.manifest import Manifest
+
+    path = _edited(tmp_path, MANIFEST, old, new)
+    with pytest.raises(ConfigError) as err:
+        Manifest.load(path)
+    _one_line(err, path, key, what)
+
+
+SCHEDULE = Path(__file__).resolve().parents[1] / "schedules" / "cw_w_j.toml"
+
+
+@pytest.mark.parametrize("old, new, key, what", [
+    ("vx = 1.4", "vx = 1.4\nvz = 0.0", "unknown key segment[2].vz", "known: skill, time, vx, vy"),
+    ("vx = 1.4", 'vx = "fast"', "segment[2].vx", "expected a number, got 'fast'"),
+    ("duration_s = 21.0", "duration_s = true", "duration_s", "expected a number, got True"),
+    ("duration_s = 21.0", "duration = 21.0", "unknown key duration", "known: duration_s, segment"),
+])
+def test_schedule_errors_name_the_file_and_key(tmp_path, old, new, key, what):
+    from trainer.evaluation.schedule import load_schedule
+
+    path = _edited(tmp_path, SCHEDULE, old, new)
+    with pytest.raises(ConfigError) as err:
+        load_schedule(path, ["cat-walk", "walk", "jog"])
+    _one_line(err, path, key, what)

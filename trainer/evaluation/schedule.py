@@ -32,7 +32,6 @@ absolute motor torques, with the skill segments shaded.
 from __future__ import annotations
 
 import json
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -42,6 +41,7 @@ import torch
 
 from motionkit.errors import ConfigError, MotionkitError
 from motionkit.fileio import atomic_output
+from motionkit.typed_config import build, read_toml
 from trainer.env import PhysicsError
 from trainer.evaluation.policy import LoadedPolicy, load_eval_dataset, load_policy, make_env
 from trainer.evaluation.rollout import policy_steps
@@ -57,40 +57,40 @@ class Segment:
     vy: float = 0.0
 
 
+@dataclass(frozen=True)
+class _SegmentRow:
+    """One ``[[segment]]`` as written."""
+
+    time: float  # s
+    skill: str
+    vx: float  # m/s, heading frame
+    vy: float = 0.0
+
+
+@dataclass(frozen=True)
+class _ScheduleFile:
+    segment: tuple[_SegmentRow, ...] = ()
+    duration_s: float | None = None  # default: the config's episode length
+
+
 def load_schedule(path: str | Path, skill_names: Sequence[str]) -> tuple[list[Segment], float | None]:
     """Segments (sorted by time, the first at 0) and the optional ``duration_s``; one-line ConfigErrors."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError("schedule file not found", p)
-    try:
-        raw = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"invalid TOML: {e}", p) from None
-    unknown = set(raw) - {"duration_s", "segment"}
-    if unknown:
-        raise ConfigError(f"unknown schedule keys {sorted(unknown)} (known: duration_s, segment)", p)
-    rows = raw.get("segment", [])
-    if not isinstance(rows, list) or not rows:
+    f: _ScheduleFile = build(_ScheduleFile, read_toml(p), p)
+    if not f.segment:
         raise ConfigError("a schedule needs [[segment]] tables with time, skill and vx", p)
-    segs = []
-    for k, r in enumerate(rows):
-        extra = set(r) - {"time", "skill", "vx", "vy"}
-        if extra or not {"time", "skill", "vx"} <= set(r):
-            raise ConfigError(f"segment {k + 1}: needs time, skill, vx (and optionally vy)"
-                              + (f"; unknown {sorted(extra)}" if extra else ""), p)
-        if r["skill"] not in skill_names:
-            raise ConfigError(f"segment {k + 1}: unknown skill '{r['skill']}' (known: {', '.join(skill_names)})", p)
-        try:
-            segs.append(Segment(float(r["time"]), str(r["skill"]), float(r["vx"]), float(r.get("vy", 0.0))))
-        except (TypeError, ValueError):
-            raise ConfigError(f"segment {k + 1}: time, vx and vy must be numbers", p) from None
+    for k, r in enumerate(f.segment):
+        if r.skill not in skill_names:
+            raise ConfigError(f"segment[{k}].skill: unknown skill '{r.skill}' (known: {', '.join(skill_names)})", p)
+    segs = [Segment(r.time, r.skill, r.vx, r.vy) for r in f.segment]
     segs.sort(key=lambda s: s.time_s)
     if segs[0].time_s != 0.0 or any(b.time_s == a.time_s for a, b in zip(segs, segs[1:])):
         raise ConfigError("segments must start at time 0 and have distinct times", p)
-    duration = raw.get("duration_s")
-    if duration is not None and (not isinstance(duration, (int, float)) or duration <= segs[-1].time_s):
-        raise ConfigError("duration_s must be a number after the last segment's time", p)
-    return segs, None if duration is None else float(duration)
+    if f.duration_s is not None and f.duration_s <= segs[-1].time_s:
+        raise ConfigError("duration_s must be after the last segment's time", p)
+    return segs, f.duration_s
 
 
 @torch.no_grad()
