@@ -54,6 +54,7 @@ def synthetic_dataset(frames: int = 3000, joints: int = 29, hands: int = 2, skil
     ws_all = np.concatenate(ws)
     count = np.bincount(ws_all, minlength=skills)
     return AmpDataset(
+        # a robot-less loader benchmark: 30 Hz is only a label here (no rate-dependent arithmetic reads it)
         name="synthetic", robot="synthetic", fps=30.0, history=history, skill_names=[f"s{i}" for i in range(skills)],
         layout=layout, joints=[f"j{i}" for i in range(joints)], feet_bodies=["l", "r"], hand_bodies=["l", "r"],
         features=feats, qpos=rng.standard_normal((frames, nq)), qvel=rng.standard_normal((frames, nv)),

@@ -41,7 +41,7 @@ def bench(robot: str, solver: str, repeats: int) -> dict:
         path = raw_mocap_dir() / rel
         t0 = time.perf_counter()
         kp, _ = load_keypoints(path, None)
-        targets = build_targets(prepare_human(kp), spec, geom, 30.0)
+        targets = build_targets(prepare_human(kp), spec, geom, spec.control_rate)
         t_prep += time.perf_counter() - t0
         best = np.inf
         for _ in range(repeats):

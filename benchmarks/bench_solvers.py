@@ -98,7 +98,7 @@ def bench(robot: str, solvers: list[str], repeats: int) -> list[dict]:
     clips = []
     for rel in CLIPS:
         kp, _ = load_keypoints(raw_mocap_dir() / rel, None)
-        clips.append((Path(rel).stem, build_targets(prepare_human(kp), spec, geom, 30.0)))
+        clips.append((Path(rel).stem, build_targets(prepare_human(kp), spec, geom, spec.control_rate)))
     rows = []
     for label, solver, options in _variants(spec, solvers):
         backend = make_solver(solver, spec, **options)  # built once: loading is not timed

@@ -57,7 +57,13 @@ def cmd_retarget(args: argparse.Namespace) -> int:
         for msg in dict.fromkeys(r.error for r in failed):
             print(f"motionkit: error: {msg}", file=sys.stderr)
         return 1
-    table = Table(title=f"retarget ({args.solver}, {args.fps:g} Hz)")
+    if args.fps is not None:
+        rate = f"{args.fps:g} Hz"
+    else:  # each robot's control rate
+        from motionkit.robot import RobotSpec
+
+        rate = "/".join(f"{x:g}" for x in sorted({RobotSpec.load(r.job.robot).control_rate for r in results})) + " Hz"
+    table = Table(title=f"retarget ({args.solver}, {rate})")
     columns = ["robot", "clip", "status", "frames", "frames/s", "worst IK res. [m]", "worst penetr. [m]",
                "worst constr."] + (["quality"] if args.validate else [])
     for col in columns:
@@ -122,7 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--skill", default=None, help="skill label for files the manifest does not list")
     r.add_argument("--manifest", default=None, help="clip manifest (default raw_mocap/clips.toml)")
     r.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
-    r.add_argument("--fps", type=float, default=30.0, help="output frame rate (default 30, the control rate)")
+    r.add_argument("--fps", type=float, default=None,
+                   help="output frame rate (default: the robot's control rate, robot.toml [sim] timestep x substeps; "
+                        "motionkit pack takes clips at that rate only)")
     r.add_argument("--force", action="store_true", help="overwrite existing outputs")
     r.add_argument("--validate", action="store_true",
                    help="run the quality checks (motionkit validate) on each clip and show pass/fail")

@@ -32,18 +32,12 @@ import numpy as np
 
 from motionkit import __version__, paths
 from motionkit.errors import ConfigError, MotionkitError, SchemaError
+from motionkit.typed_config import build
 from motionkit.features import (
     FEATURES, PAPER_FEATURES, PAPER_HISTORY, VELOCITY_OPERATOR, FeatureSpec, amp_observation, sequence_features,
     state_from_qpos,
 )
 
-_SPEC_KEYS = {
-    "name", "description", "robot", "features", "extra_features", "history", "fps", "clips_dir", "manifest",
-    "exclude_failed", "quality_thresholds", "condition_on_skill", "noise", "skill", "cycles",
-}
-_CYCLE_KEYS = {"min_s", "max_s", "tolerance"}
-_NOISE_KEYS = {"groups", "sigma", "seed", "correlation_s"}
-_SKILL_KEYS = {"name", "clips", "label", "standin"}
 
 
 # --------------------------------------------------------------------------- spec
@@ -78,6 +72,27 @@ class CycleSpec:
     tolerance: float = 0.02  # segments scoring within this of the best count as equally periodic; the longest wins
 
 
+@dataclass(frozen=True)
+class _SpecFile:
+    """A dataset spec as written (docs/dataset.md), read by motionkit.typed_config; ``cycles`` (true, false or
+    a table) is read apart."""
+
+    robot: str
+    skill: tuple[SkillSpec, ...] = ()
+    name: str | None = None  # default: the file's stem
+    description: str = ""
+    features: tuple[str, ...] = PAPER_FEATURES
+    extra_features: tuple[str, ...] = ()
+    history: int = PAPER_HISTORY
+    fps: float | None = None  # must be the robot's control rate; None: that rate
+    clips_dir: str | None = None
+    manifest: str | None = None
+    exclude_failed: bool = True
+    quality_thresholds: str | None = None
+    condition_on_skill: bool = True
+    noise: NoiseSpec | None = None
+
+
 @dataclass
 class DatasetSpec:
     """A parsed dataset spec. Build with :meth:`load` or :meth:`from_text`."""
@@ -88,7 +103,7 @@ class DatasetSpec:
     features: tuple[str, ...] = PAPER_FEATURES  # base features + extra_features, in column order
     extra_features: tuple[str, ...] = ()
     history: int = PAPER_HISTORY
-    fps: float = 30.0
+    fps: float | None = None  # None: the robot's control rate (robot.toml [sim]); given, it must equal it
     description: str = ""
     clips_dir: Path | None = None  # None: processed/<robot>
     manifest: Path | None = None  # None: raw_mocap/clips.toml
@@ -124,130 +139,77 @@ class DatasetSpec:
         def err(msg: str) -> ConfigError:
             return ConfigError(msg, path)
 
-        bad = sorted(set(raw) - _SPEC_KEYS)
-        if bad:
-            raise err(f"unknown keys {bad} (known: {', '.join(sorted(_SPEC_KEYS))})")
-
-        def get(table: dict, key: str, kind: type | tuple[type, ...], default: Any, where: str = "") -> Any:
-            if key not in table:
-                return default
-            v = table[key]
-            ok = isinstance(v, kind) and not (kind in (int, float, (int, float)) and isinstance(v, bool))
-            if not ok:
-                names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
-                raise err(f"{where}'{key}' must be a {names}, got {v!r}")
-            return v
-
-        def str_list(table: dict, key: str, default: Any, where: str = "") -> Any:
-            v = get(table, key, list, None, where)
-            if v is None:
-                return default
-            if not all(isinstance(x, str) and x for x in v):
-                raise err(f"{where}'{key}' must be a list of names, got {v!r}")
-            return tuple(v)
-
-        if "robot" not in raw:
-            raise err("missing key 'robot'")
-        robot = get(raw, "robot", str, None)
-        name = get(raw, "name", str, path.stem if path is not None else "dataset")
+        cycles_raw = raw.pop("cycles", None)
+        f: _SpecFile = build(_SpecFile, raw, path)
+        name = f.name if f.name is not None else (path.stem if path is not None else "dataset")
         if not name or "/" in name:
             raise err(f"'name' must be a plain file name, got {name!r}")
-        base_features = str_list(raw, "features", PAPER_FEATURES)
-        extra = str_list(raw, "extra_features", ())
-        features = tuple(base_features) + tuple(extra)
-        unknown = [f for f in features if f not in FEATURES]
+        for key in ("features", "extra_features"):
+            if not all(getattr(f, key)):
+                raise err(f"{key}: expected a list of names, got {list(getattr(f, key))!r}")
+        features = tuple(f.features) + tuple(f.extra_features)
+        unknown = [x for x in features if x not in FEATURES]
         if unknown:
             raise err(f"unknown feature(s) {unknown} (known: {', '.join(FEATURES)})")
-        history = get(raw, "history", int, PAPER_HISTORY)
-        if history < 1:
-            raise err(f"'history' must be >= 1, got {history}")
-        fps = float(get(raw, "fps", (int, float), 30.0))
-        if not fps > 0:
-            raise err(f"'fps' must be positive, got {fps}")
+        if f.history < 1:
+            raise err(f"'history' must be >= 1, got {f.history}")
+        if f.fps is not None and not f.fps > 0:
+            raise err(f"'fps' must be positive, got {f.fps}")
 
-        def a_path(key: str) -> Path | None:
-            v = get(raw, key, str, None)
+        def a_path(v: str | None) -> Path | None:
             return None if v is None else (base / v).resolve()
 
-        noise = None
-        if "noise" in raw:
-            n = raw["noise"]
-            if not isinstance(n, dict):
-                raise err("'noise' must be a table ([noise])")
-            bad = sorted(set(n) - _NOISE_KEYS)
-            if bad:
-                raise err(f"[noise]: unknown keys {bad} (known: {', '.join(sorted(_NOISE_KEYS))})")
-            groups = str_list(n, "groups", None, "[noise] ")
-            if not groups:
-                raise err("[noise] needs 'groups', a non-empty list of joint groups")
-            if "sigma" not in n:
-                raise err("[noise] needs 'sigma' (rad)")
-            sigma = float(get(n, "sigma", (int, float), None, "[noise] "))
-            if not (math.isfinite(sigma) and sigma > 0):
-                raise err(f"[noise] 'sigma' must be positive, got {sigma}")
-            corr = float(get(n, "correlation_s", (int, float), 0.0, "[noise] "))
-            if not (math.isfinite(corr) and corr >= 0):
-                raise err(f"[noise] 'correlation_s' must be >= 0, got {corr}")
-            noise = NoiseSpec(groups=groups, sigma=sigma, seed=int(get(n, "seed", int, 0, "[noise] ")),
-                              correlation_s=corr)
+        if f.noise is not None:
+            n = f.noise
+            if not n.groups or not all(n.groups):
+                raise err("noise.groups must be a non-empty list of joint groups")
+            if not (math.isfinite(n.sigma) and n.sigma > 0):
+                raise err(f"noise.sigma must be positive, got {n.sigma}")
+            if not (math.isfinite(n.correlation_s) and n.correlation_s >= 0):
+                raise err(f"noise.correlation_s must be >= 0, got {n.correlation_s}")
+        cycles = _cycles(cycles_raw, path)
 
-        cycles = None
-        if "cycles" in raw:
-            c = raw["cycles"]
-            if c is True:
-                cycles = CycleSpec()
-            elif isinstance(c, dict):
-                bad = sorted(set(c) - _CYCLE_KEYS)
-                if bad:
-                    raise err(f"[cycles]: unknown keys {bad} (known: {', '.join(sorted(_CYCLE_KEYS))})")
-                vals = {k: float(get(c, k, (int, float), getattr(CycleSpec, k), "[cycles] ")) for k in _CYCLE_KEYS}
-                if not (math.isfinite(vals["min_s"]) and vals["min_s"] > 0):
-                    raise err(f"[cycles] 'min_s' must be positive, got {vals['min_s']}")
-                if not math.isfinite(vals["max_s"]) or vals["max_s"] < 0 or 0 < vals["max_s"] < vals["min_s"]:
-                    raise err(f"[cycles] 'max_s' must be 0 (no limit) or >= min_s, got {vals['max_s']}")
-                if not (math.isfinite(vals["tolerance"]) and vals["tolerance"] >= 0):
-                    raise err(f"[cycles] 'tolerance' must be >= 0, got {vals['tolerance']}")
-                cycles = CycleSpec(**vals)
-            elif c is not False:
-                raise err(f"'cycles' must be true, false or a table ([cycles]), got {c!r}")
-
-        raw_skills = raw.get("skill", [])
-        if not isinstance(raw_skills, list) or not raw_skills:
+        if not f.skill:
             raise err("the spec needs at least one [[skill]]")
-        skills = []
-        for k, s in enumerate(raw_skills):
-            if not isinstance(s, dict):
-                raise err("each [[skill]] must be a table")
-            where = f"[[skill]] {s.get('name', k)!s}: "
-            bad = sorted(set(s) - _SKILL_KEYS)
-            if bad:
-                raise err(f"{where}unknown keys {bad} (known: {', '.join(sorted(_SKILL_KEYS))})")
-            if "name" not in s:
-                raise err(f"[[skill]] number {k + 1} lacks 'name'")
-            sname = get(s, "name", str, None, where)
-            clips = str_list(s, "clips", None, where)
-            label = get(s, "label", str, None, where)
-            if clips is not None and label is not None:
+        for s in f.skill:
+            where = f"[[skill]] {s.name}: "
+            if s.clips is not None and s.label is not None:
                 raise err(f"{where}give 'clips' or 'label', not both")
-            if clips is not None and not clips:
+            if s.clips is not None and not s.clips:
                 raise err(f"{where}'clips' is empty")
-            standin = s.get("standin")
-            if standin is not None and not isinstance(standin, (str, bool)) or standin is True:
-                raise err(f"{where}'standin' must be a skill label or false, got {standin!r}")
-            skills.append(SkillSpec(name=sname, clips=clips, label=label, standin=standin))
-        names = [s.name for s in skills]
+            if s.clips is not None and not all(s.clips):
+                raise err(f"{where}'clips' must be a list of names, got {list(s.clips)!r}")
+            if s.standin is True:
+                raise err(f"{where}'standin' must be a skill label or false, got True")
+        names = [s.name for s in f.skill]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise err(f"skill names listed twice: {dup}")
         return cls(
-            name=name, robot=robot, skills=tuple(skills), features=features, extra_features=extra,
-            history=history, fps=fps, description=get(raw, "description", str, ""),
-            clips_dir=a_path("clips_dir"), manifest=a_path("manifest"),
-            exclude_failed=get(raw, "exclude_failed", bool, True),
-            quality_thresholds=a_path("quality_thresholds"),
-            condition_on_skill=get(raw, "condition_on_skill", bool, True),
-            noise=noise, cycles=cycles, path=path, text=text,
+            name=name, robot=f.robot, skills=f.skill, features=features, extra_features=tuple(f.extra_features),
+            history=f.history, fps=f.fps, description=f.description,
+            clips_dir=a_path(f.clips_dir), manifest=a_path(f.manifest), exclude_failed=f.exclude_failed,
+            quality_thresholds=a_path(f.quality_thresholds), condition_on_skill=f.condition_on_skill,
+            noise=f.noise, cycles=cycles, path=path, text=text,
         )
+
+
+def _cycles(c: Any, path: Path | None) -> CycleSpec | None:
+    """The spec's ``cycles``: true (the defaults), false / absent (None) or a ``[cycles]`` table."""
+    if c is None or c is False:
+        return None
+    if c is True:
+        return CycleSpec()
+    if not isinstance(c, dict):
+        raise ConfigError(f"'cycles' must be true, false or a table ([cycles]), got {c!r}", path)
+    cy: CycleSpec = build(CycleSpec, c, path, "cycles")
+    if not (math.isfinite(cy.min_s) and cy.min_s > 0):
+        raise ConfigError(f"cycles.min_s must be positive, got {cy.min_s}", path)
+    if not math.isfinite(cy.max_s) or cy.max_s < 0 or 0 < cy.max_s < cy.min_s:
+        raise ConfigError(f"cycles.max_s must be 0 (no limit) or >= min_s, got {cy.max_s}", path)
+    if not (math.isfinite(cy.tolerance) and cy.tolerance >= 0):
+        raise ConfigError(f"cycles.tolerance must be >= 0, got {cy.tolerance}", path)
+    return cy
 
 
 # --------------------------------------------------------------------------- skill resolution
@@ -518,6 +480,10 @@ def build_dataset(
         robot = RobotSpec.load(spec.robot)
     except ConfigError as e:
         raise ConfigError(f"robot '{spec.robot}': {e}", where) from None
+    fps = robot.control_rate  # the rate of every clip and of the dataset: robot.toml [sim] timestep x substeps
+    if spec.fps is not None and abs(spec.fps - fps) > 1e-6:
+        raise ConfigError(f"fps = {spec.fps:g}, but robot {robot.name}'s control rate is {fps:g} Hz (robot.toml [sim] "
+                          f"timestep x substeps); leave fps out or set it to {fps:g}", where)
     try:
         fspec = FeatureSpec.build(robot, spec.features)
     except ConfigError as e:
@@ -573,9 +539,9 @@ def build_dataset(
             clip = read_clip(f)
             if clip.robot != robot.name:
                 raise ConfigError(f"clip {f} is of robot {clip.robot}, but the spec's robot is {robot.name}", where)
-            if abs(clip.fps - spec.fps) > 1e-6:
-                raise ConfigError(f"clip {f} is at {clip.fps:g} Hz, the spec wants {spec.fps:g} Hz "
-                                  f"(retarget with --fps {spec.fps:g})", where)
+            if abs(clip.fps - fps) > 1e-6:
+                raise ConfigError(f"clip {f} is at {clip.fps:g} Hz, robot {robot.name}'s control rate is {fps:g} Hz "
+                                  f"(retarget it without --fps)", where)
             if clip.qpos.shape[1] != model.nq or clip.qvel.shape[1] != model.nv:
                 raise ConfigError(f"clip {f} has qpos/qvel widths {clip.qpos.shape[1]}/{clip.qvel.shape[1]}, robot "
                                   f"{robot.name}'s model has {model.nq}/{model.nv} (stale clip? retarget again)", where)
@@ -586,7 +552,7 @@ def build_dataset(
                 excluded.append({"clip": name, "skill": r.name, "file": str(f),
                                  "reasons": [f"{clip.num_frames} frames < history {spec.history}"]})
                 continue
-            if spec.cycles is not None and clip.num_frames < max(1, round(spec.cycles.min_s * spec.fps)) + 1:
+            if spec.cycles is not None and clip.num_frames < max(1, round(spec.cycles.min_s * fps)) + 1:
                 excluded.append({"clip": name, "skill": r.name, "file": str(f), "reasons": [
                     f"{clip.num_frames} frames are too few for a cycle of at least {spec.cycles.min_s:g} s "
                     f"([cycles] min_s)"]})
@@ -609,7 +575,7 @@ def build_dataset(
                     excluded.append({"clip": name, "skill": r.name, "file": str(f), "reasons": [
                         f"its cycle of {cut.stop - cut.start} frames < history {spec.history}"]})
                     continue
-                cuts.append(cut.to_dict(name, spec.fps))
+                cuts.append(cut.to_dict(name, fps))
                 say(f"{name}: cycle [{cut.start}, {cut.stop}) of {cut.frames} frames, score {cut.score:.3f}")
                 clip = slice_clip(clip, cut.start, cut.stop)
             used.append((sid, name, f, clip))
@@ -676,7 +642,7 @@ def build_dataset(
                                   "hand positions by forward kinematics of the substituted configuration",
                       "columns": [names[i] for i in np.flatnonzero(noise_mask)]}
     ds = AmpDataset(
-        name=spec.name, description=spec.description, robot=robot.name, fps=spec.fps, history=H,
+        name=spec.name, description=spec.description, robot=robot.name, fps=fps, history=H,
         skill_names=[r.name for r in resolved], one_hot=spec.condition_on_skill,
         skills=[{"name": r.name, "source": r.source, "clips": r.clips} for r in resolved],
         layout=layout, joints=list(fspec.joints), feet_bodies=list(fspec.feet_bodies),

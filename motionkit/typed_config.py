@@ -158,6 +158,13 @@ def coerce(value: Any, tp: Any, key: str, where: str | Path | None) -> Any:
 
 
 def _name(tp: Any) -> str:
+    """``float``, ``a list``, ``str or bool`` ... for messages."""
+    if get_origin(tp) in (Union, types.UnionType):
+        return " or ".join(_name(a) for a in get_args(tp))
+    if get_origin(tp) in (tuple, list):
+        return "a list"
+    if dataclasses.is_dataclass(tp):
+        return "a table"
     return getattr(tp, "__name__", str(tp))
 
 

@@ -261,7 +261,7 @@ def test_pack_cuts_cycles(cut_dataset):
 
 def test_cycles_spec_errors(tmp_path):
     for bad, msg in (("[cycles]\nmin_s = 0\n", "min_s"), ("[cycles]\nmin_s = 1.0\nmax_s = 0.5\n", "max_s"),
-                     ("[cycles]\nperiod = 1\n", "unknown keys"), ("cycles = 3\n", "'cycles' must be")):
+                     ("[cycles]\nperiod = 1\n", "unknown key cycles.period"), ("cycles = 3\n", "'cycles' must be")):
         with pytest.raises(ConfigError, match=msg):
             DatasetSpec.from_text(SPEC.format(name="x", clips=tmp_path, cycles=bad), tmp_path / "x.toml")
     assert DatasetSpec.from_text(SPEC.format(name="x", clips=tmp_path, cycles="cycles = true\n")).cycles == CycleSpec()

@@ -307,7 +307,7 @@ def _bad_cases(world: World) -> dict[str, tuple[Path, str]]:
         "hands of a robot without hands": (world.spec("bhl", name="b5", features=["joint_pos", "hands_pos_local"],
                                                       skills='[[skill]]\nname = "walk"\nclips = ["walk_a"]\n'),
                                            "has no hands"),
-        "unknown key": (world.spec(name="b6", extra="exclude_failed = false\nhistroy = 3"), "unknown keys"),
+        "unknown key": (world.spec(name="b6", extra="exclude_failed = false\nhistroy = 3"), "unknown key histroy"),
         "unknown skill label": (world.spec(name="b7", skills='[[skill]]\nname = "moonwalk"\n'),
                                 "no manifest clip has skill label 'moonwalk'"),
     }
@@ -546,3 +546,20 @@ def test_shipped_specs_parse_and_resolve():
     assert "feet_vel_local" in bhl.features
     g1 = DatasetSpec.load(PROJECT_ROOT / "datasets" / "g1_bandai_styles.toml")
     assert len(g1.skills) == len({c.skill for c in manifest.clips if c.file.parent.name == "bandai"})
+
+
+def test_pack_takes_the_robots_control_rate_only(world):
+    """One control rate (robot.toml [sim] timestep x substeps): a spec's fps other than it, or a clip at another
+    rate (retargeted with --fps), is one error line; without fps the dataset is at the robot's rate."""
+    rate = world.specs[MAIN].control_rate
+    spec = world.spec(name="r1", extra="exclude_failed = false\nfps = 60.0")
+    with pytest.raises(ConfigError, match=rf"fps = 60, but robot {MAIN}'s control rate is {rate:g} Hz") as e:
+        pack(spec, world.out / "r1.h5")
+    assert "\n" not in str(e.value) and str(spec) in str(e.value)
+    write_clip(dataclasses.replace(world.clips[MAIN]["walk_a"], clip="walk_60", fps=60.0),
+               world.root / "clips" / MAIN / "walk_60.h5")
+    spec = world.spec(name="r2", skills='[[skill]]\nname = "walk"\nclips = ["walk_60"]\n')
+    with pytest.raises(ConfigError, match=rf"walk_60.h5 is at 60 Hz, robot {MAIN}'s control rate is {rate:g} Hz") as e:
+        pack(spec, world.out / "r2.h5")
+    assert "\n" not in str(e.value) and not (world.out / "r2.h5").exists()
+    assert DatasetSpec.load(world.spec(name="r3")).fps is None

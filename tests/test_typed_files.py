@@ -113,3 +113,25 @@ def test_schedule_errors_name_the_file_and_key(tmp_path, old, new, key, what):
     with pytest.raises(ConfigError) as err:
         load_schedule(path, ["cat-walk", "walk", "jog"])
     _one_line(err, path, key, what)
+
+
+SPEC = Path(__file__).resolve().parents[1] / "datasets" / "bhl_paper.toml"
+
+
+@pytest.mark.parametrize("old, new, key, what", [
+    ("history = 3", "history = 3\nhistroy = 3", "unknown key histroy", "known: clips_dir, condition_on_skill"),
+    ("history = 3", 'history = "3"', "history", "expected an integer, got '3'"),
+    ('clips = ["sfu_0005_jogging001"]', 'clips = ["sfu_0005_jogging001"]\nlabels = ["x"]', "unknown key skill[2].labels",
+     "known: clips, label, name, standin"),
+    ('clips = ["sfu_0005_jogging001"]', "clips = 5", "skill[2].clips", "expected a list, got 5"),
+    ("exclude_failed = true", 'exclude_failed = true\n[noise]\ngroups = ["legs"]\nsigma = "big"', "noise.sigma",
+     "expected a number, got 'big'"),
+    ("exclude_failed = true", "exclude_failed = true\n[cycles]\nmin = 1.0", "unknown key cycles.min", "known: max_s"),
+])
+def test_dataset_spec_errors_name_the_file_and_key(tmp_path, old, new, key, what):
+    from motionkit.pack import DatasetSpec
+
+    path = _edited(tmp_path, SPEC, old, new)
+    with pytest.raises(ConfigError) as err:
+        DatasetSpec.load(path)
+    _one_line(err, path, key, what)

@@ -100,7 +100,7 @@ def plan(
 _SPECS: dict = {}  # robot name -> RobotSpec, loaded once per process (see run_job)
 
 
-def run_job(job: Job, solver: str, fps: float, force: bool, options: dict | None = None, validate: bool = False,
+def run_job(job: Job, solver: str, fps: float | None, force: bool, options: dict | None = None, validate: bool = False,
             progress=None) -> JobResult:
     """Retarget one job and write its clip. Never raises for bad input: returns a failed result."""
     from motionkit.clip import read_clip, write_clip
@@ -149,7 +149,7 @@ def run_job(job: Job, solver: str, fps: float, force: bool, options: dict | None
     )
 
 
-def _worker(args: tuple[Job, str, float, bool, dict | None, bool]) -> JobResult:
+def _worker(args: tuple[Job, str, float | None, bool, dict | None, bool]) -> JobResult:
     import os
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -160,9 +160,10 @@ def _worker(args: tuple[Job, str, float, bool, dict | None, bool]) -> JobResult:
         return JobResult(job, "failed", error=f"{job.bvh}: internal error: {e.__class__.__name__}: {e}")
 
 
-def run(jobs: list[Job], solver: str = "mink", fps: float = 30.0, force: bool = False, workers: int = 1,
+def run(jobs: list[Job], solver: str = "mink", fps: float | None = None, force: bool = False, workers: int = 1,
         console=None, options: dict | None = None, validate: bool = False) -> list[JobResult]:
-    """Run jobs with a rich progress bar; returns one result per job in order."""
+    """Run jobs with a rich progress bar; returns one result per job in order. ``fps`` None: each robot's
+    control rate (see :func:`motionkit.retarget.pipeline.retarget_clip`)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     results: list[JobResult] = []

@@ -422,7 +422,7 @@ def retarget_clip(
     spec: RobotSpec,
     *,
     solver: str = "mink",
-    fps: float = 30.0,
+    fps: float | None = None,
     skeleton: str | None = None,
     frames: tuple[int, int] | None = None,
     clip_name: str | None = None,
@@ -430,8 +430,12 @@ def retarget_clip(
     progress: Callable[[int], None] | None = None,
     solver_options: dict | None = None,
 ) -> tuple[RobotClip, RetargetStats]:
-    """Retarget one BVH file to one robot. See the module doc for the stages."""
+    """Retarget one BVH file to one robot. See the module doc for the stages.
+
+    ``fps``: the clip's frame rate; default the robot's control rate (robot.toml [sim] timestep x substeps),
+    the only rate ``motionkit pack`` takes."""
     bvh = Path(bvh)
+    fps = spec.control_rate if fps is None else fps
     keypoints, skel_name = load_keypoints(bvh, skeleton, frames)
     human = prepare_human(keypoints)
     geom = _geometry(spec)

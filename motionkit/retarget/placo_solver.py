@@ -214,7 +214,7 @@ class PlacoSolver:
         solver.mask_fbase(False)
         solver.enable_joint_limits(True)
         solver.enable_velocity_limits(False)
-        solver.dt = 1.0 / 30.0
+        solver.dt = spec.control_dt  # replaced by the clip's frame time (1 / targets.fps) in solve()
 
         # Target tasks.
         by_name = {t.name: t for t in ik.targets}
