@@ -19,7 +19,7 @@ from motionkit.clip import RobotClip
 from motionkit.quality.context import SIDES, _Context, _self_contacts
 from motionkit.quality.gait import gait_statistics, runs
 from motionkit.quality.thresholds import Thresholds
-from motionkit.retarget.pipeline import equality_residual, sole_heights
+from motionkit.retarget.post import equality_residual, sole_heights
 from motionkit.retarget.post import floor_point_speed
 from motionkit.robot import RobotSpec
 

@@ -15,7 +15,7 @@ from typing import Any
 import mink
 import numpy as np
 
-from motionkit.retarget.solver import (
+from motionkit.retarget.solver_common import (
     SolveResult,
     clamp_step,
     collision_geom_pairs,

@@ -16,7 +16,9 @@ from motionkit.clip import RobotClip
 from motionkit.errors import MotionkitError
 from motionkit.fileio import sha256_file
 from motionkit.retarget import post
-from motionkit.retarget.solver import SolveResult, make_solver, pair_collision_depth, target_residuals
+from motionkit.retarget.post import equality_residual, sole_heights, sole_points  # noqa: F401  (re-exported)
+from motionkit.retarget.solver import make_solver
+from motionkit.retarget.solver_common import SolveResult, pair_collision_depth, target_residuals
 from motionkit.retarget.targets import RobotGeometry, Targets, build_targets, lowpass, prepare_human
 from motionkit.robot import RobotSpec
 
@@ -45,35 +47,6 @@ def load_keypoints(bvh: Path, skeleton: str | None, frames: tuple[int, int] | No
             raise MotionkitError(f"frame range [{start}, {end}) exceeds the clip's {motion.num_frames} frames", bvh)
         motion = motion.slice(start, end)
     return extract_keypoints(motion, skel), skel.name
-
-
-def sole_heights(spec: RobotSpec, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
-    """(2,) lowest sole point of each foot (left, right) for the kinematics in ``data``."""
-    out = np.empty(2)
-    for i, side in enumerate(("left", "right")):
-        f = spec.feet[side]
-        b = model.body(f.body).id
-        out[i] = (data.xpos[b, 2] + f.points @ data.xmat[b].reshape(3, 3)[2]).min()
-    return out
-
-
-def sole_points(spec: RobotSpec, model: mujoco.MjModel, data: mujoco.MjData) -> list[np.ndarray]:
-    """Each foot's (left, right) sole points ``(P, 3)`` in the world for the kinematics in ``data``."""
-    out = []
-    for side in ("left", "right"):
-        f = spec.feet[side]
-        b = model.body(f.body).id
-        out.append(data.xpos[b] + f.points @ data.xmat[b].reshape(3, 3).T)
-    return out
-
-
-def equality_residual(model: mujoco.MjModel, data: mujoco.MjData) -> float:
-    """Largest absolute equality-constraint residual (0 for models without equalities)."""
-    if model.neq == 0:
-        return 0.0
-    mujoco.mj_fwdPosition(model, data)
-    eq = data.efc_type[: data.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY
-    return float(np.abs(data.efc_pos[: data.nefc][eq]).max()) if eq.any() else 0.0
 
 
 def _portable_path(path: Path) -> str:
@@ -148,7 +121,7 @@ def finish_clip(
     # Contact labels from the robot's own feet (docs/formats.md): a sole point within [gait]
     # contact_height of the floor that does not slide faster than validate's skating threshold
     # (planted, or rolling over heel or toe); the human's label only where that speed is undefined.
-    from motionkit.quality import Thresholds  # here: motionkit.quality imports this module
+    from motionkit.quality import Thresholds  # here, not at the top: motionkit.quality is the heavier import
 
     contact = post.physical_contact(soles, targets.fps, spec.contact_height,
                                     Thresholds.default().skating_max_p95, targets.contact)

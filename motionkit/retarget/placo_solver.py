@@ -42,8 +42,8 @@ import mujoco
 import numpy as np
 
 from motionkit.errors import ConfigError, MotionkitError
-from motionkit.retarget.solver import clamp_step, collision_geom_pairs, common_settings, posture_costs, project_equalities
-from motionkit.retarget.solver import SolveResult, initial_qpos, register
+from motionkit.retarget.solver_common import clamp_step, collision_geom_pairs, common_settings, posture_costs, project_equalities
+from motionkit.retarget.solver_common import SolveResult, initial_qpos, register
 from motionkit.robot import RobotSpec
 from motionkit.urdf import ball_to_xyz, equality_frames, robot_urdf, xyz_to_ball
 

@@ -1,4 +1,6 @@
-"""Post-processing of solved trajectories: resampling, ground contact, velocities.
+"""Post-processing of solved trajectories: resampling, ground contact, velocities, and the per-frame
+kinematic measures (sole heights and points, equality residual) that the pipeline and the quality checks
+share (here, not in the pipeline, so that motionkit.quality does not import the pipeline).
 
 Everything here is vectorised over frames except the MuJoCo calls, which run
 one C call a frame.
@@ -6,10 +8,44 @@ one C call a frame.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import mujoco
 import numpy as np
 
 from motionkit import rotations as R
+
+if TYPE_CHECKING:
+    from motionkit.robot import RobotSpec
+
+
+def sole_heights(spec: RobotSpec, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """(2,) lowest sole point of each foot (left, right) for the kinematics in ``data``."""
+    out = np.empty(2)
+    for i, side in enumerate(("left", "right")):
+        f = spec.feet[side]
+        b = model.body(f.body).id
+        out[i] = (data.xpos[b, 2] + f.points @ data.xmat[b].reshape(3, 3)[2]).min()
+    return out
+
+
+def sole_points(spec: RobotSpec, model: mujoco.MjModel, data: mujoco.MjData) -> list[np.ndarray]:
+    """Each foot's (left, right) sole points ``(P, 3)`` in the world for the kinematics in ``data``."""
+    out = []
+    for side in ("left", "right"):
+        f = spec.feet[side]
+        b = model.body(f.body).id
+        out.append(data.xpos[b] + f.points @ data.xmat[b].reshape(3, 3).T)
+    return out
+
+
+def equality_residual(model: mujoco.MjModel, data: mujoco.MjData) -> float:
+    """Largest absolute equality-constraint residual (0 for models without equalities)."""
+    if model.neq == 0:
+        return 0.0
+    mujoco.mj_fwdPosition(model, data)
+    eq = data.efc_type[: data.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY
+    return float(np.abs(data.efc_pos[: data.nefc][eq]).max()) if eq.any() else 0.0
 
 
 

@@ -28,8 +28,8 @@ import mujoco
 import numpy as np
 
 from motionkit.errors import MotionkitError
-from motionkit.retarget.solver import project_equalities
-from motionkit.retarget.solver import SolveResult, initial_qpos, register
+from motionkit.retarget.solver_common import project_equalities
+from motionkit.retarget.solver_common import SolveResult, initial_qpos, register
 from motionkit.robot import RobotSpec
 from motionkit.urdf import robot_urdf
 

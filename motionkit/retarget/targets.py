@@ -381,7 +381,7 @@ def _shortest_reach(m: mujoco.MjModel, q0: np.ndarray, leg_root: int, foot: int,
     """Shortest distance from the leg root body to the foot site that the leg's own hinge joints
     reach within their limits (closed chains projected), by coordinate search from ``q0``:
     each joint between the two bodies tries its limits and its middle, keeping what folds more."""
-    from motionkit.retarget.solver import project_equalities
+    from motionkit.retarget.solver_common import project_equalities
 
     path, b = [], foot
     while b != leg_root and b > 0:

@@ -43,7 +43,7 @@ def reference_gait(ds: AmpDataset) -> dict[str, dict[str, float]]:
     ``step_clearance`` hysteresis); empty when the dataset has no ``foot_contact`` (packed before it existed)."""
     if ds.foot_contact is None:
         return {}
-    from motionkit.retarget.pipeline import sole_heights
+    from motionkit.retarget.post import sole_heights
     from motionkit.robot import RobotSpec
 
     spec = RobotSpec.load(ds.robot)
