@@ -456,26 +456,11 @@ def default_output(spec: DatasetSpec, clips_dir: Path | None = None) -> Path:
     return (clips_dir if clips_dir is not None else spec.default_clips_dir) / f"{spec.name}.h5"
 
 
-def build_dataset(
-    spec: DatasetSpec,
-    *,
-    clips_dir: str | Path | None = None,
-    include_failed: bool = False,
-    thresholds: str | Path | None = None,
-    progress: Callable[[str], None] | None = None,
-) -> tuple[Any, list[ResolvedSkill]]:
-    """Resolve, read, check and compute everything; write nothing. Returns (AmpDataset, skills)."""
-    from motionkit.clip import read_clip
-    from motionkit.dataset import AmpDataset
-    from motionkit.fileio import sha256_file
-    from motionkit.manifest import Manifest
+def _load_robot(spec: DatasetSpec) -> Any:
+    """The spec's robot (a RobotSpec); a spec's ``fps``, if given, must be its control rate."""
     from motionkit.robot import RobotSpec
 
-    say = progress or (lambda msg: None)
     where = spec.path
-    cdir = Path(clips_dir) if clips_dir is not None else spec.default_clips_dir
-
-    # ---- robot, features, noise columns
     try:
         robot = RobotSpec.load(spec.robot)
     except ConfigError as e:
@@ -484,113 +469,167 @@ def build_dataset(
     if spec.fps is not None and abs(spec.fps - fps) > 1e-6:
         raise ConfigError(f"fps = {spec.fps:g}, but robot {robot.name}'s control rate is {fps:g} Hz (robot.toml [sim] "
                           f"timestep x substeps); leave fps out or set it to {fps:g}", where)
-    try:
-        fspec = FeatureSpec.build(robot, spec.features)
-    except ConfigError as e:
-        raise ConfigError(e.message, where) from None
+    return robot
+
+
+def _noise_columns(spec: DatasetSpec, robot: Any, fspec: FeatureSpec) -> tuple[list[str], np.ndarray]:
+    """The joints ``[noise]`` substitutes (its groups' joints in order, each once) and the mask of their
+    feature columns; each group must exist, be non-empty and actuated. No ``[noise]``: none, all False."""
+    where = spec.path
     layout = fspec.layout
     noise_mask = np.zeros(layout.dim, dtype=bool)
     noise_joints: list[str] = []
-    noise_cols: dict[str, np.ndarray] = {}
-    if spec.noise is not None:
-        if "joint_pos" not in layout:
-            raise ConfigError("[noise] replaces joint positions, but 'joint_pos' is not a feature", where)
-        for g in spec.noise.groups:
-            if g not in robot.groups:
-                raise ConfigError(f"[noise] '{g}' is not a joint group of robot {robot.name} "
-                                  f"(groups: {', '.join(robot.groups) or 'none'})", where)
-            js = robot.groups[g]
-            if not js:
-                raise ConfigError(f"[noise] joint group '{g}' of robot {robot.name} is empty", where)
-            not_act = [j for j in js if j not in fspec.joints]
-            if not_act:
-                raise ConfigError(f"[noise] group '{g}': joint(s) {not_act} are not actuated, so they are not "
-                                  "discriminator features", where)
-            noise_joints += [j for j in js if j not in noise_joints]
-        noise_cols = layout.joint_columns(noise_joints)
-        for cols in noise_cols.values():
-            noise_mask[cols] = True
+    if spec.noise is None:
+        return noise_joints, noise_mask
+    if "joint_pos" not in layout:
+        raise ConfigError("[noise] replaces joint positions, but 'joint_pos' is not a feature", where)
+    for g in spec.noise.groups:
+        if g not in robot.groups:
+            raise ConfigError(f"[noise] '{g}' is not a joint group of robot {robot.name} "
+                              f"(groups: {', '.join(robot.groups) or 'none'})", where)
+        js = robot.groups[g]
+        if not js:
+            raise ConfigError(f"[noise] joint group '{g}' of robot {robot.name} is empty", where)
+        not_act = [j for j in js if j not in fspec.joints]
+        if not_act:
+            raise ConfigError(f"[noise] group '{g}': joint(s) {not_act} are not actuated, so they are not "
+                              "discriminator features", where)
+        noise_joints += [j for j in js if j not in noise_joints]
+    for cols in layout.joint_columns(noise_joints).values():
+        noise_mask[cols] = True
+    return noise_joints, noise_mask
 
-    # ---- skills -> clip files
-    manifest = Manifest.load(spec.manifest)
-    resolved = resolve_skills(spec, manifest, cdir)
+
+def _check_clip_files(spec: DatasetSpec, resolved: list[ResolvedSkill], cdir: Path) -> None:
+    """Every resolved clip has its file ``cdir/<clip>.h5``; else one error naming the missing ones."""
     missing = [c for r in resolved for c in r.clips if not (cdir / f"{c}.h5").is_file()]
     if missing:
         raise ConfigError(f"{len(missing)} clip file(s) missing in {cdir}: {', '.join(missing)} "
-                          f"(make them with `motionkit retarget raw_mocap --robot {spec.robot}`)", where)
+                          f"(make them with `motionkit retarget raw_mocap --robot {spec.robot}`)", spec.path)
 
-    # ---- read and check clips. Quality is always evaluated (it is cheap) and recorded; failing clips
-    # are dropped only with exclude_failed and no include_failed.
-    from motionkit.quality import Thresholds, evaluate_clip
 
-    exclude = spec.exclude_failed and not include_failed
-    thr = Thresholds.load(thresholds if thresholds is not None else spec.quality_thresholds)
-    model = robot.model
-    noise_qpos = robot.qpos_indices(noise_joints, model) if noise_joints else np.zeros(0, dtype=np.int64)
-    noise_dof = robot.dof_indices(noise_joints, model) if noise_joints else np.zeros(0, dtype=np.int64)
-    used: list[tuple[int, str, Path, Any]] = []  # (skill id, clip name, file, clip)
-    excluded: list[dict[str, Any]] = []
-    failed_included: list[dict[str, Any]] = []
-    cuts: list[dict[str, Any]] = []  # [cycles]: the segment kept of every packed clip
+def _check_clip(clip: Any, f: Path, name: str, robot: Any, model: mujoco.MjModel, fps: float,
+                where: Path | None) -> None:
+    """A clip read from ``f`` for the spec's clip ``name``: of the spec's robot, at its control rate, with
+    the model's qpos/qvel widths, and holding that clip; else an error (not an exclusion)."""
+    if clip.robot != robot.name:
+        raise ConfigError(f"clip {f} is of robot {clip.robot}, but the spec's robot is {robot.name}", where)
+    if abs(clip.fps - fps) > 1e-6:
+        raise ConfigError(f"clip {f} is at {clip.fps:g} Hz, robot {robot.name}'s control rate is {fps:g} Hz "
+                          f"(retarget it without --fps)", where)
+    if clip.qpos.shape[1] != model.nq or clip.qvel.shape[1] != model.nv:
+        raise ConfigError(f"clip {f} has qpos/qvel widths {clip.qpos.shape[1]}/{clip.qvel.shape[1]}, robot "
+                          f"{robot.name}'s model has {model.nq}/{model.nv} (stale clip? retarget again)", where)
+    if clip.clip != name:  # e.g. another clip's file copied over this name: it would pack under a wrong skill
+        raise SchemaError(f"the file holds clip '{clip.clip}', not '{name}' that the spec uses it as (copied or "
+                          f"renamed? retarget '{name}' again)", f)
+
+
+def _too_short(clip: Any, spec: DatasetSpec, fps: float) -> str | None:
+    """Why a clip is too short to pack (fewer frames than the history, or than ``[cycles]`` min_s needs),
+    or None."""
+    if clip.num_frames < spec.history:
+        return f"{clip.num_frames} frames < history {spec.history}"
+    if spec.cycles is not None and clip.num_frames < max(1, round(spec.cycles.min_s * fps)) + 1:
+        return (f"{clip.num_frames} frames are too few for a cycle of at least {spec.cycles.min_s:g} s "
+                f"([cycles] min_s)")
+    return None
+
+
+def _check_consistent(rep: Any, f: Path) -> None:
+    """A clip whose stored arrays disagree with its qpos is a damaged or edited file, not a quality failure:
+    an error, whatever ``--include-failed`` says."""
+    if not rep.checks.get("consistency", True):
+        why = next((x for x in rep.reasons if "recomputed from qpos" in x), "stored arrays disagree with qpos")
+        raise SchemaError(f"inconsistent clip file ({why}); not packed, not even with --include-failed "
+                          "(retarget it again)", f)
+
+
+@dataclass
+class _Selection:
+    """The clips :func:`_select_clips` keeps and drops."""
+
+    used: list[tuple[int, str, Path, Any]] = field(default_factory=list)  # (skill id, clip name, file, clip)
+    excluded: list[dict[str, Any]] = field(default_factory=list)
+    failed_included: list[dict[str, Any]] = field(default_factory=list)
+    cuts: list[dict[str, Any]] = field(default_factory=list)  # [cycles]: the segment kept of every packed clip
+
+
+def _select_clips(spec: DatasetSpec, resolved: list[ResolvedSkill], cdir: Path, robot: Any, model: mujoco.MjModel,
+                  thr: Any, exclude: bool, say: Callable[[str], None]) -> _Selection:
+    """Read and check every resolved clip. Quality is always evaluated (it is cheap) and recorded; failing
+    clips are dropped only with ``exclude``. With ``[cycles]`` each kept clip is cut to its cycle."""
+    from motionkit.clip import read_clip
+    from motionkit.quality import evaluate_clip
+
+    fps = robot.control_rate
+    sel = _Selection()
     for sid, r in enumerate(resolved):
         for name in r.clips:
             f = cdir / f"{name}.h5"
             say(f"reading {f}")
             clip = read_clip(f)
-            if clip.robot != robot.name:
-                raise ConfigError(f"clip {f} is of robot {clip.robot}, but the spec's robot is {robot.name}", where)
-            if abs(clip.fps - fps) > 1e-6:
-                raise ConfigError(f"clip {f} is at {clip.fps:g} Hz, robot {robot.name}'s control rate is {fps:g} Hz "
-                                  f"(retarget it without --fps)", where)
-            if clip.qpos.shape[1] != model.nq or clip.qvel.shape[1] != model.nv:
-                raise ConfigError(f"clip {f} has qpos/qvel widths {clip.qpos.shape[1]}/{clip.qvel.shape[1]}, robot "
-                                  f"{robot.name}'s model has {model.nq}/{model.nv} (stale clip? retarget again)", where)
-            if clip.clip != name:  # e.g. another clip's file copied over this name: it would pack under a wrong skill
-                raise SchemaError(f"the file holds clip '{clip.clip}', not '{name}' that the spec uses it as (copied or "
-                                  f"renamed? retarget '{name}' again)", f)
-            if clip.num_frames < spec.history:
-                excluded.append({"clip": name, "skill": r.name, "file": str(f),
-                                 "reasons": [f"{clip.num_frames} frames < history {spec.history}"]})
-                continue
-            if spec.cycles is not None and clip.num_frames < max(1, round(spec.cycles.min_s * fps)) + 1:
-                excluded.append({"clip": name, "skill": r.name, "file": str(f), "reasons": [
-                    f"{clip.num_frames} frames are too few for a cycle of at least {spec.cycles.min_s:g} s "
-                    f"([cycles] min_s)"]})
+            _check_clip(clip, f, name, robot, model, fps, spec.path)
+            short = _too_short(clip, spec, fps)
+            if short is not None:
+                sel.excluded.append({"clip": name, "skill": r.name, "file": str(f), "reasons": [short]})
                 continue
             say(f"checking {name}")
             rep = evaluate_clip(clip, robot, thr, path=f)
-            if not rep.checks.get("consistency", True):  # a damaged or edited file, not a quality failure
-                why = next((x for x in rep.reasons if "recomputed from qpos" in x), "stored arrays disagree with qpos")
-                raise SchemaError(f"inconsistent clip file ({why}); not packed, not even with --include-failed "
-                                  "(retarget it again)", f)
+            _check_consistent(rep, f)
             if not rep.passed:
                 entry = {"clip": name, "skill": r.name, "file": str(f), "reasons": list(rep.reasons)}
                 if exclude:
-                    excluded.append(entry)
+                    sel.excluded.append(entry)
                     continue
-                failed_included.append(entry)
+                sel.failed_included.append(entry)
             if spec.cycles is not None:
                 cut = cut_cycle(clip, spec.cycles)
                 if cut.stop - cut.start < spec.history:
-                    excluded.append({"clip": name, "skill": r.name, "file": str(f), "reasons": [
+                    sel.excluded.append({"clip": name, "skill": r.name, "file": str(f), "reasons": [
                         f"its cycle of {cut.stop - cut.start} frames < history {spec.history}"]})
                     continue
-                cuts.append(cut.to_dict(name, fps))
+                sel.cuts.append(cut.to_dict(name, fps))
                 say(f"{name}: cycle [{cut.start}, {cut.stop}) of {cut.frames} frames, score {cut.score:.3f}")
                 clip = slice_clip(clip, cut.start, cut.stop)
-            used.append((sid, name, f, clip))
-    empty = [r.name for sid, r in enumerate(resolved) if not any(u[0] == sid for u in used)]
+            sel.used.append((sid, name, f, clip))
+    return sel
+
+
+def _check_every_skill_used(spec: DatasetSpec, resolved: list[ResolvedSkill], sel: _Selection, cdir: Path) -> None:
+    """Every skill keeps at least one clip; else one error with the first reasons its clips were excluded."""
+    empty = [r.name for sid, r in enumerate(resolved) if not any(u[0] == sid for u in sel.used)]
     if empty:
-        bad = [e for e in excluded if e["skill"] in empty]
+        bad = [e for e in sel.excluded if e["skill"] in empty]
         detail = "; ".join(f"{e['clip']}: {e['reasons'][0]}" for e in bad[:2]) + (
             f"; and {len(bad) - 2} more" if len(bad) > 2 else "")
         raise ConfigError(f"skill(s) {', '.join(repr(n) for n in empty)} have no usable clip, all {len(bad)} were "
                           f"excluded ({detail}); see `motionkit validate {cdir}`, fix the clips, or pack them anyway "
-                          "with exclude_failed = false or --include-failed", where)
+                          "with exclude_failed = false or --include-failed", spec.path)
 
-    # ---- features, noise, windows
-    S = len(resolved)
-    S_hot = S if spec.condition_on_skill else 0
+
+@dataclass
+class _Frames:
+    """Every packed frame and AMP window, concatenated over the used clips in order."""
+
+    features: np.ndarray
+    qpos: np.ndarray
+    qvel: np.ndarray
+    foot_contact: np.ndarray
+    frame_clip: np.ndarray
+    frame_index: np.ndarray
+    windows: np.ndarray
+    window_frame: np.ndarray
+    window_clip: np.ndarray
+    window_skill: np.ndarray
+
+
+def _frames(spec: DatasetSpec, used: list[tuple[int, str, Path, Any]], model: mujoco.MjModel, fspec: FeatureSpec,
+            noise_joints: list[str], noise_qpos: np.ndarray, noise_dof: np.ndarray, skills_hot: int) -> _Frames:
+    """Features, noise and windows of the used clips. ``[noise]`` replaces the positions (qpos indices
+    ``noise_qpos``) and velocities (``noise_dof``) of ``noise_joints`` by Gaussian noise (one generator,
+    seeded once, over the clips in order); features by forward kinematics and backward differences, the
+    environment's path (:mod:`motionkit.features`); windows end at frames t >= history, oldest first."""
     H = spec.history
     rng = np.random.default_rng(spec.noise.seed) if spec.noise is not None else None
     feats, qpos, qvel, fclip, findex, windows, wframe, wclip, wskill = [], [], [], [], [], [], [], [], []
@@ -600,7 +639,7 @@ def build_dataset(
         T = clip.num_frames
         if T < H + 1:
             raise ConfigError(f"clip '{name}' has {T} frames; an AMP window of history {H} needs at least {H + 1}",
-                              where)
+                              spec.path)
         clip_qpos = np.array(clip.qpos, dtype=float)
         clip_qvel = np.array(clip.qvel, dtype=float)
         if spec.noise is not None:  # the substituted joints' data is noise; everything else follows from it
@@ -612,7 +651,7 @@ def build_dataset(
         x = sequence_features(state_from_qpos(model, fspec, clip_qpos), fspec, 1.0 / clip.fps)
         t = np.arange(H, T)  # windows end at t >= H: row 0 has no earlier frame to difference
         hist = x[t[:, None] + np.arange(-H + 1, 1)[None, :]]  # (W_c, H, D), oldest first
-        windows.append(amp_observation(hist, sid, S_hot).astype(np.float32))
+        windows.append(amp_observation(hist, sid, skills_hot).astype(np.float32))
         wframe.append(offset + t)
         wclip.append(np.full(len(t), c))
         wskill.append(np.full(len(t), sid))
@@ -623,47 +662,107 @@ def build_dataset(
         fclip.append(np.full(T, c))
         findex.append(np.arange(T))
         offset += T
-    features = np.concatenate(feats)
-    wskill_all = np.concatenate(wskill)
-    count = np.bincount(wskill_all, minlength=S)
-    clip_frames = np.array([u[3].num_frames for u in used])
+    return _Frames(features=np.concatenate(feats), qpos=np.concatenate(qpos), qvel=np.concatenate(qvel),
+                   foot_contact=np.concatenate(contact), frame_clip=np.concatenate(fclip),
+                   frame_index=np.concatenate(findex), windows=np.concatenate(windows),
+                   window_frame=np.concatenate(wframe), window_clip=np.concatenate(wclip),
+                   window_skill=np.concatenate(wskill))
 
+
+def _model_joints(model: mujoco.MjModel) -> list[list[Any]]:
+    """[name, kind (free/ball/slide/hinge), qpos address, dof address] of every joint of the model."""
     model_joints = []
     for j in range(model.njnt):
         kind = mujoco.mjtJoint(model.jnt_type[j]).name.removeprefix("mjJNT_").lower()
         model_joints.append([model.joint(j).name, kind,
                              int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j])])
-    noise_meta: dict[str, Any] = {}
-    if spec.noise is not None:
-        names = layout.column_names
-        noise_meta = {"groups": list(spec.noise.groups), "joints": noise_joints, "sigma": spec.noise.sigma,
-                      "seed": spec.noise.seed, "correlation_s": spec.noise.correlation_s,
-                      "velocity": "backward differences of the noise positions at the clip fps; feet and "
-                                  "hand positions by forward kinematics of the substituted configuration",
-                      "columns": [names[i] for i in np.flatnonzero(noise_mask)]}
+    return model_joints
+
+
+def _noise_meta(spec: DatasetSpec, layout: Any, noise_joints: list[str], noise_mask: np.ndarray) -> dict[str, Any]:
+    """The dataset's record of ``[noise]`` (empty without one)."""
+    if spec.noise is None:
+        return {}
+    names = layout.column_names
+    return {"groups": list(spec.noise.groups), "joints": noise_joints, "sigma": spec.noise.sigma,
+            "seed": spec.noise.seed, "correlation_s": spec.noise.correlation_s,
+            "velocity": "backward differences of the noise positions at the clip fps; feet and "
+                        "hand positions by forward kinematics of the substituted configuration",
+            "columns": [names[i] for i in np.flatnonzero(noise_mask)]}
+
+
+def build_dataset(
+    spec: DatasetSpec,
+    *,
+    clips_dir: str | Path | None = None,
+    include_failed: bool = False,
+    thresholds: str | Path | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[Any, list[ResolvedSkill]]:
+    """Resolve, read, check and compute everything; write nothing. Returns (AmpDataset, skills)."""
+    from motionkit.dataset import AmpDataset
+    from motionkit.fileio import sha256_file
+    from motionkit.manifest import Manifest
+    from motionkit.quality import Thresholds
+
+    say = progress or (lambda msg: None)
+    where = spec.path
+    cdir = Path(clips_dir) if clips_dir is not None else spec.default_clips_dir
+
+    # ---- robot, features, noise columns
+    robot = _load_robot(spec)
+    fps = robot.control_rate
+    try:
+        fspec = FeatureSpec.build(robot, spec.features)
+    except ConfigError as e:
+        raise ConfigError(e.message, where) from None
+    layout = fspec.layout
+    noise_joints, noise_mask = _noise_columns(spec, robot, fspec)
+
+    # ---- skills -> clip files
+    resolved = resolve_skills(spec, Manifest.load(spec.manifest), cdir)
+    _check_clip_files(spec, resolved, cdir)
+
+    # ---- read and check clips
+    exclude = spec.exclude_failed and not include_failed
+    thr = Thresholds.load(thresholds if thresholds is not None else spec.quality_thresholds)
+    model = robot.model
+    noise_qpos = robot.qpos_indices(noise_joints, model) if noise_joints else np.zeros(0, dtype=np.int64)
+    noise_dof = robot.dof_indices(noise_joints, model) if noise_joints else np.zeros(0, dtype=np.int64)
+    sel = _select_clips(spec, resolved, cdir, robot, model, thr, exclude, say)
+    used = sel.used
+    _check_every_skill_used(spec, resolved, sel, cdir)
+
+    # ---- features, noise, windows
+    H = spec.history
+    fr = _frames(spec, used, model, fspec, noise_joints, noise_qpos, noise_dof,
+                 len(resolved) if spec.condition_on_skill else 0)
+    count = np.bincount(fr.window_skill, minlength=len(resolved))
+    clip_frames = np.array([u[3].num_frames for u in used])
     ds = AmpDataset(
         name=spec.name, description=spec.description, robot=robot.name, fps=fps, history=H,
         skill_names=[r.name for r in resolved], one_hot=spec.condition_on_skill,
         skills=[{"name": r.name, "source": r.source, "clips": r.clips} for r in resolved],
         layout=layout, joints=list(fspec.joints), feet_bodies=list(fspec.feet_bodies),
         hand_bodies=list(fspec.hand_bodies),
-        features=features, qpos=np.concatenate(qpos), qvel=np.concatenate(qvel),
-        frame_clip=np.concatenate(fclip), frame_index=np.concatenate(findex),
+        features=fr.features, qpos=fr.qpos, qvel=fr.qvel,
+        frame_clip=fr.frame_clip, frame_index=fr.frame_index,
         clip_names=[u[1] for u in used], clip_offsets=np.concatenate([[0], np.cumsum(clip_frames)[:-1]]),
         clip_frames=clip_frames, clip_skill=np.array([u[0] for u in used]),
         clip_files=[str(u[2]) for u in used], clip_sha256=[sha256_file(u[2]) for u in used],
         clip_source_sha256=[u[3].source_sha256 for u in used],
-        windows=np.concatenate(windows), window_frame=np.concatenate(wframe), window_clip=np.concatenate(wclip),
-        window_skill=wskill_all, skill_window_start=np.concatenate([[0], np.cumsum(count)[:-1]]),
+        windows=fr.windows, window_frame=fr.window_frame, window_clip=fr.window_clip,
+        window_skill=fr.window_skill, skill_window_start=np.concatenate([[0], np.cumsum(count)[:-1]]),
         skill_window_count=count,
-        feature_mean=features.mean(axis=0), feature_std=features.std(axis=0), noise_columns=noise_mask,
-        model_joints=model_joints, noise=noise_meta, excluded=excluded,
-        foot_contact=np.concatenate(contact),
+        feature_mean=fr.features.mean(axis=0), feature_std=fr.features.std(axis=0), noise_columns=noise_mask,
+        model_joints=_model_joints(model), noise=_noise_meta(spec, layout, noise_joints, noise_mask),
+        excluded=sel.excluded,
+        foot_contact=fr.foot_contact,
         cycles={} if spec.cycles is None else {
             "criterion": CYCLE_CRITERION, "min_s": spec.cycles.min_s, "max_s": spec.cycles.max_s,
-            "tolerance": spec.cycles.tolerance, "clips": cuts},
+            "tolerance": spec.cycles.tolerance, "clips": sel.cuts},
         spec_text=spec.text, spec_path=str(spec.path) if spec.path else "",
-        quality={"exclude_failed": exclude, "thresholds": thr.to_dict(), "failed_included": failed_included},
+        quality={"exclude_failed": exclude, "thresholds": thr.to_dict(), "failed_included": sel.failed_included},
         motionkit_version=__version__,
     )
     ds.check(where)
