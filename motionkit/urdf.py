@@ -232,83 +232,108 @@ def _local_frame(m: mujoco.MjModel, b: int, pos: np.ndarray, quat: np.ndarray, s
     return pos.copy(), _quat_to_mat(quat)
 
 
-def export_urdf(
-    model: mujoco.MjModel,
-    out_dir: str | Path,
-    *,
-    name: str = "robot",
-    root_body: str | None = None,
-    meshes: str = "convert",
-    sites: bool = True,
-    extra_frames: dict[str, tuple[str, np.ndarray, np.ndarray]] | None = None,
-    velocity_limits: dict[str, float] | None = None,
-    effort_limits: dict[str, float] | None = None,
-) -> UrdfRobot:
-    """Write ``out_dir/robot.urdf`` (and ``out_dir/meshes/*.stl``) for ``model``.
-
-    ``root_body``: the body whose subtree is exported (default: the world's only
-    child). ``meshes``: ``"convert"`` (STL files) or ``"omit"``. ``sites``: add
-    a fixed link per site. ``extra_frames``: name -> (body, pos, quat wxyz) of
-    further fixed links. ``velocity_limits`` / ``effort_limits``: per MuJoCo
-    joint name (defaults 100 rad/s and the actuator force range or 1000).
-    """
-    if meshes not in ("convert", "omit"):
-        raise ValueError("meshes must be 'convert' or 'omit'")
-    m = model
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    mesh_dir = out_dir / "meshes"
-    velocity_limits = velocity_limits or {}
-    effort_limits = dict(effort_limits or {})
+def _effort_limits(m: mujoco.MjModel, given: dict[str, float] | None) -> dict[str, float]:
+    """Effort limit per MuJoCo joint name: ``given``, else the force range of a force-limited actuator
+    driving the joint."""
+    effort_limits = dict(given or {})
     for a in range(m.nu):  # actuator force ranges as efforts
         if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and m.actuator_forcelimited[a]:
             jn = m.joint(m.actuator_trnid[a, 0]).name
             effort_limits.setdefault(jn, float(np.abs(m.actuator_forcerange[a]).max()))
+    return effort_limits
 
-    def bname(b: int) -> str:
-        return m.body(b).name or f"body{b}"
 
-    def jname(j: int) -> str:
-        return m.joint(j).name or f"joint{j}"
+def _root_body_id(m: mujoco.MjModel, root_body: str | None) -> int:
+    """The id of ``root_body``, or of the world's only child when None."""
+    if root_body is not None:
+        return m.body(root_body).id
+    roots = [b for b in range(1, m.nbody) if m.body_parentid[b] == 0]
+    if len(roots) != 1:
+        raise MotionkitError(f"model has {len(roots)} top-level bodies; name root_body")
+    return roots[0]
 
-    if root_body is None:
-        roots = [b for b in range(1, m.nbody) if m.body_parentid[b] == 0]
-        if len(roots) != 1:
-            raise MotionkitError(f"model has {len(roots)} top-level bodies; name root_body")
-        root = roots[0]
-    else:
-        root = m.body(root_body).id
 
-    robot = ET.Element("robot", name=name)
-    links: dict[str, str] = {}
-    frames: dict[str, str] = {}
-    used: set[str] = set()  # link names
-    used_joints: set[str] = set()
-    res = UrdfRobot(path=out_dir / "robot.urdf", root_link=bname(root), links=links, frames=frames, joints=[])
-    mesh_files: dict[tuple[int, bool], str] = {}
+# one movable URDF joint of a body's joint chain:
+# (name, URDF type, axis, ref, lower, upper, MuJoCo joint id or None for a ball's axes, anchor in the body frame)
+_Step = tuple[str, str, np.ndarray, float, float, float, "int | None", np.ndarray]
 
-    def new_link(lname: str, massless: bool = True) -> ET.Element:
-        if lname in used:
+
+class _UrdfWriter:
+    """One export in progress: the ``<robot>`` element, the link and joint names taken, the mesh files
+    written, and the :class:`UrdfRobot` mapping being filled; :meth:`add_body` walks the body tree."""
+
+    def __init__(self, m: mujoco.MjModel, out_dir: Path, name: str, root: int, meshes: str, sites: bool,
+                 extra_frames: dict[str, tuple[str, np.ndarray, np.ndarray]] | None,
+                 velocity_limits: dict[str, float], effort_limits: dict[str, float]) -> None:
+        self.m = m
+        self.mesh_dir = out_dir / "meshes"
+        self.meshes = meshes
+        self.sites = sites
+        self.extra_frames = extra_frames
+        self.velocity_limits = velocity_limits
+        self.effort_limits = effort_limits
+        self.robot = ET.Element("robot", name=name)
+        self.used: set[str] = set()  # link names
+        self.used_joints: set[str] = set()
+        self.mesh_files: dict[tuple[int, bool], str] = {}
+        self.res = UrdfRobot(path=out_dir / "robot.urdf", root_link=self.bname(root), links={}, frames={}, joints=[])
+
+    def bname(self, b: int) -> str:
+        """Link name of body ``b`` (``body<b>`` when unnamed)."""
+        return self.m.body(b).name or f"body{b}"
+
+    def jname(self, j: int) -> str:
+        """URDF name of joint ``j`` (``joint<j>`` when unnamed)."""
+        return self.m.joint(j).name or f"joint{j}"
+
+    def new_link(self, lname: str, massless: bool = True) -> ET.Element:
+        """A new ``<link>``; ``massless`` gives it an explicit zero inertial."""
+        if lname in self.used:
             raise MotionkitError(f"URDF export: duplicate link name '{lname}'")
-        used.add(lname)
-        el = ET.SubElement(robot, "link", name=lname)
+        self.used.add(lname)
+        el = ET.SubElement(self.robot, "link", name=lname)
         if massless:  # explicit zero inertia (PyBullet would assume 1 kg without it)
             inertial = ET.SubElement(el, "inertial")
             ET.SubElement(inertial, "mass", value="0")
             ET.SubElement(inertial, "inertia", ixx="0", ixy="0", ixz="0", iyy="0", iyz="0", izz="0")
         return el
 
-    def joint_el(jn: str, jtype: str, parent: str, child: str, pos, R) -> ET.Element:
-        if jn in used_joints:
+    def joint_el(self, jn: str, jtype: str, parent: str, child: str, pos, R) -> ET.Element:
+        """A new ``<joint>`` from ``parent`` to ``child`` with origin ``(pos, R)``."""
+        if jn in self.used_joints:
             raise MotionkitError(f"URDF export: duplicate joint name '{jn}'")
-        used_joints.add(jn)
-        el = ET.SubElement(robot, "joint", name=jn, type=jtype)
+        self.used_joints.add(jn)
+        el = ET.SubElement(self.robot, "joint", name=jn, type=jtype)
         _origin(el, np.asarray(pos, dtype=float), R)
         ET.SubElement(el, "parent", link=parent)
         ET.SubElement(el, "child", link=child)
         return el
 
-    def add_geometry(link: ET.Element, g: int) -> None:
+    def mesh_file(self, g: int, kind: int, tag: str) -> str:
+        """The STL file name of mesh or ellipsoid geom ``g`` under ``meshes/``, written on first use (a
+        collision mesh as its convex hull, as MuJoCo collides it)."""
+        m = self.m
+        self.mesh_dir.mkdir(exist_ok=True)
+        if kind != int(mujoco.mjtGeom.mjGEOM_MESH):
+            fname = f"ellipsoid_geom{g}.stl"
+            _write_stl(self.mesh_dir / fname, *_ellipsoid_mesh(m.geom_size[g][:3]))
+            return fname
+        mid = int(m.geom_dataid[g])
+        hull = tag == "collision"  # MuJoCo collides a mesh as its convex hull
+        if (mid, hull) not in self.mesh_files:
+            fname = f"{m.mesh(mid).name or f'mesh{mid}'}{'_hull' if hull else ''}.stl"
+            va, vn = m.mesh_vertadr[mid], m.mesh_vertnum[mid]
+            fa, fn = m.mesh_faceadr[mid], m.mesh_facenum[mid]
+            vert, face = m.mesh_vert[va : va + vn], m.mesh_face[fa : fa + fn]
+            if hull:
+                vert, face = _convex_hull(vert)
+            _write_stl(self.mesh_dir / fname, vert, face)
+            self.mesh_files[(mid, hull)] = fname
+        return self.mesh_files[(mid, hull)]
+
+    def add_geometry(self, link: ET.Element, g: int) -> None:
+        """Geom ``g`` as ``<collision>`` (collisions enabled) or ``<visual>`` of ``link``."""
+        m = self.m
         kind = int(m.geom_type[g])
         tag = "collision" if (m.geom_contype[g] or m.geom_conaffinity[g]) else "visual"
         pos, R = _local_frame(m, int(m.geom_bodyid[g]), m.geom_pos[g], m.geom_quat[g], int(m.geom_sameframe[g]))
@@ -332,29 +357,15 @@ def export_urdf(
             for s in (1.0, -1.0):
                 emit(pos + s * size[1] * R[:, 2], "sphere", radius=_fmt(size[0]))
         elif kind in (int(mujoco.mjtGeom.mjGEOM_MESH), int(mujoco.mjtGeom.mjGEOM_ELLIPSOID)):
-            if meshes == "omit":
+            if self.meshes == "omit":
                 return
-            mesh_dir.mkdir(exist_ok=True)
-            if kind == int(mujoco.mjtGeom.mjGEOM_MESH):
-                mid = int(m.geom_dataid[g])
-                hull = tag == "collision"  # MuJoCo collides a mesh as its convex hull
-                if (mid, hull) not in mesh_files:
-                    fname = f"{m.mesh(mid).name or f'mesh{mid}'}{'_hull' if hull else ''}.stl"
-                    va, vn = m.mesh_vertadr[mid], m.mesh_vertnum[mid]
-                    fa, fn = m.mesh_faceadr[mid], m.mesh_facenum[mid]
-                    vert, face = m.mesh_vert[va : va + vn], m.mesh_face[fa : fa + fn]
-                    if hull:
-                        vert, face = _convex_hull(vert)
-                    _write_stl(mesh_dir / fname, vert, face)
-                    mesh_files[(mid, hull)] = fname
-                fname = mesh_files[(mid, hull)]
-            else:
-                fname = f"ellipsoid_geom{g}.stl"
-                _write_stl(mesh_dir / fname, *_ellipsoid_mesh(size[:3]))
-            emit(pos, "mesh", filename=str((mesh_dir / fname).resolve()))
+            fname = self.mesh_file(g, kind, tag)
+            emit(pos, "mesh", filename=str((self.mesh_dir / fname).resolve()))
         # planes, height fields and SDFs are not robot geometry: skipped
 
-    def add_inertial(link: ET.Element, b: int) -> None:
+    def add_inertial(self, link: ET.Element, b: int) -> None:
+        """Body ``b``'s mass, centre of mass and inertia (rotated into the link frame); none if massless."""
+        m = self.m
         if m.body_mass[b] <= 0:
             return
         el = ET.SubElement(link, "inertial")
@@ -365,107 +376,165 @@ def export_urdf(
         ET.SubElement(el, "inertia", ixx=_fmt(I[0, 0]), ixy=_fmt(I[0, 1]), ixz=_fmt(I[0, 2]),
                       iyy=_fmt(I[1, 1]), iyz=_fmt(I[1, 2]), izz=_fmt(I[2, 2]))
 
-    def movable(jn: str, kind: str, parent: str, child: str, pos, R, axis, lo, hi, j: int | None) -> None:
-        el = joint_el(jn, kind, parent, child, pos, R)
+    def movable(self, jn: str, kind: str, parent: str, child: str, pos, R, axis, lo, hi, j: int | None) -> None:
+        """A revolute or prismatic joint with axis, limits (effort and velocity from the per-joint
+        tables) and dynamics; recorded in the mapping."""
+        m = self.m
+        el = self.joint_el(jn, kind, parent, child, pos, R)
         ET.SubElement(el, "axis", xyz=_vec(axis))
-        src = jname(j) if j is not None else jn
+        src = self.jname(j) if j is not None else jn
         ET.SubElement(el, "limit", lower=_fmt(lo), upper=_fmt(hi),
-                      effort=_fmt(effort_limits.get(src, 1000.0)),
-                      velocity=_fmt(velocity_limits.get(src, 100.0)))
+                      effort=_fmt(self.effort_limits.get(src, 1000.0)),
+                      velocity=_fmt(self.velocity_limits.get(src, 100.0)))
         if j is not None:
             dof = m.jnt_dofadr[j]
             if m.dof_damping[dof] > 0 or m.dof_frictionloss[dof] > 0:
                 ET.SubElement(el, "dynamics", damping=_fmt(m.dof_damping[dof]),
                               friction=_fmt(m.dof_frictionloss[dof]))
-        res.joints.append(jn)
-        res.limits[jn] = (float(lo), float(hi))
+        self.res.joints.append(jn)
+        self.res.limits[jn] = (float(lo), float(hi))
 
-    def add_body(b: int, parent_link: str | None) -> None:
-        lname = bname(b)
-        link = new_link(lname, massless=m.body_mass[b] <= 0)
-        links[m.body(b).name] = lname
-        add_inertial(link, b)
+    def joint_steps(self, js: list[int]) -> list[_Step]:
+        """The movable URDF joints of a body's MuJoCo joints ``js``: a hinge or slide each, a ball three
+        revolute axes (recorded in the mapping's ``balls``)."""
+        m = self.m
+        steps: list[_Step] = []
+        for j in js:
+            a = m.jnt_pos[j].copy()
+            kind = int(m.jnt_type[j])
+            lo, hi = (m.jnt_range[j] if m.jnt_limited[j] else (-UNLIMITED, UNLIMITED))
+            if kind == _HINGE:
+                steps.append((self.jname(j), "revolute", m.jnt_axis[j].copy(), float(m.qpos0[m.jnt_qposadr[j]]),
+                              float(lo), float(hi), j, a))
+            elif kind == _SLIDE:
+                steps.append((self.jname(j), "prismatic", m.jnt_axis[j].copy(), float(m.qpos0[m.jnt_qposadr[j]]),
+                              float(lo), float(hi), j, a))
+            elif kind == _BALL:
+                names = tuple(f"{self.jname(j)}_{c}" for c in "xyz")
+                self.res.balls.append((int(m.jnt_qposadr[j]), names))  # type: ignore[arg-type]
+                for k, n in enumerate(names):
+                    steps.append((n, "revolute", np.eye(3)[k], 0.0, -UNLIMITED, UNLIMITED, None, a))
+        return steps
+
+    def add_joint_chain(self, b: int, lname: str, parent_link: str, js: list[int]) -> None:
+        """Joints from ``parent_link`` to body ``b``'s link: body frame = T_pb * prod_i [Tr(a_i)
+        Rot_i(q_i - ref_i) Tr(-a_i)], with massless intermediate links ``<body>__<joint>``; a fixed
+        joint for a body without joints."""
+        m = self.m
+        if any(int(m.jnt_type[j]) == _FREE for j in js):
+            raise MotionkitError(f"URDF export: free joint below the root (body '{lname}')")
+        pos = m.body_pos[b].copy()
+        R = _quat_to_mat(m.body_quat[b])
+        prev, prev_anchor = parent_link, np.zeros(3)
+        steps = self.joint_steps(js)
+        for k, (jn, kind, axis, ref, lo, hi, j, a) in enumerate(steps):
+            last = k == len(steps) - 1
+            child = lname if (last and not a.any()) else f"{lname}__{jn}"
+            if child != lname:
+                self.new_link(child)
+            # origin: (current offset) * Tr(a - prev_anchor) * Rot(axis, -ref) [or Tr(-axis*ref)]
+            off = pos + R @ (a - prev_anchor)
+            if kind == "revolute":
+                Rj = R @ _axis_angle(axis, -ref)
+                self.movable(jn, kind, prev, child, off, Rj, axis, lo, hi, j)
+            else:
+                self.movable(jn, kind, prev, child, off - R @ axis * ref, R, axis, lo, hi, j)
+            if j is not None and int(m.jnt_type[j]) in (_HINGE, _SLIDE):
+                self.res.scalar.append((jn, int(m.jnt_qposadr[j])))
+            prev, prev_anchor = child, a
+            pos, R = np.zeros(3), np.eye(3)
+        if not steps:
+            self.joint_el(f"{lname}_fixed", "fixed", parent_link, lname, pos, R)
+        elif prev != lname:
+            self.joint_el(f"{lname}_fixed", "fixed", prev, lname, -prev_anchor, np.eye(3))
+
+    def add_body_frames(self, b: int, lname: str) -> None:
+        """Body ``b``'s sites (with ``sites``) and the extra frames on it, as fixed massless links."""
+        m = self.m
+        if self.sites:
+            for s in range(m.nsite):
+                if m.site_bodyid[s] == b:
+                    sn = m.site(s).name or f"site{s}"
+                    self.add_frame(sn, lname, *_local_frame(m, b, m.site_pos[s], m.site_quat[s],
+                                                            int(m.site_sameframe[s])))
+        for fn, (body, p, q) in (self.extra_frames or {}).items():
+            if body == m.body(b).name:
+                self.add_frame(fn, lname, np.asarray(p, dtype=float), _quat_to_mat(np.asarray(q, dtype=float)))
+
+    def add_body(self, b: int, parent_link: str | None) -> None:
+        """Body ``b`` (the root when ``parent_link`` is None: a free joint or nothing) as a link with its
+        inertial, geometry, joints from the parent and frames, then its children, depth first."""
+        m = self.m
+        lname = self.bname(b)
+        link = self.new_link(lname, massless=m.body_mass[b] <= 0)
+        self.res.links[m.body(b).name] = lname
+        self.add_inertial(link, b)
         for g in range(m.body_geomadr[b], m.body_geomadr[b] + m.body_geomnum[b]):
-            add_geometry(link, g)
+            self.add_geometry(link, g)
         js = list(range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b])) if m.body_jntnum[b] else []
         if parent_link is None:  # root: a free joint or nothing
             for j in js:
                 if int(m.jnt_type[j]) != _FREE:
                     raise MotionkitError(f"URDF export: root body '{lname}' may only have a free joint")
-                res.free_qposadr = int(m.jnt_qposadr[j])
+                self.res.free_qposadr = int(m.jnt_qposadr[j])
         else:
-            if any(int(m.jnt_type[j]) == _FREE for j in js):
-                raise MotionkitError(f"URDF export: free joint below the root (body '{lname}')")
-            # Chain of joint frames: body frame = T_pb * prod_i [Tr(a_i) Rot_i(q_i - ref_i) Tr(-a_i)]
-            pos = m.body_pos[b].copy()
-            R = _quat_to_mat(m.body_quat[b])
-            prev, prev_anchor = parent_link, np.zeros(3)
-            steps: list[tuple[str, str, np.ndarray, float, float, float, int | None, np.ndarray]] = []
-            for j in js:
-                a = m.jnt_pos[j].copy()
-                kind = int(m.jnt_type[j])
-                lo, hi = (m.jnt_range[j] if m.jnt_limited[j] else (-UNLIMITED, UNLIMITED))
-                if kind == _HINGE:
-                    steps.append((jname(j), "revolute", m.jnt_axis[j].copy(), float(m.qpos0[m.jnt_qposadr[j]]),
-                                  float(lo), float(hi), j, a))
-                elif kind == _SLIDE:
-                    steps.append((jname(j), "prismatic", m.jnt_axis[j].copy(), float(m.qpos0[m.jnt_qposadr[j]]),
-                                  float(lo), float(hi), j, a))
-                elif kind == _BALL:
-                    names = tuple(f"{jname(j)}_{c}" for c in "xyz")
-                    res.balls.append((int(m.jnt_qposadr[j]), names))  # type: ignore[arg-type]
-                    for k, n in enumerate(names):
-                        steps.append((n, "revolute", np.eye(3)[k], 0.0, -UNLIMITED, UNLIMITED, None, a))
-            for k, (jn, kind, axis, ref, lo, hi, j, a) in enumerate(steps):
-                last = k == len(steps) - 1
-                child = lname if (last and not a.any()) else f"{lname}__{jn}"
-                if child != lname:
-                    new_link(child)
-                # origin: (current offset) * Tr(a - prev_anchor) * Rot(axis, -ref) [or Tr(-axis*ref)]
-                off = pos + R @ (a - prev_anchor)
-                if kind == "revolute":
-                    Rj = R @ _axis_angle(axis, -ref)
-                    movable(jn, kind, prev, child, off, Rj, axis, lo, hi, j)
-                else:
-                    movable(jn, kind, prev, child, off - R @ axis * ref, R, axis, lo, hi, j)
-                if j is not None and int(m.jnt_type[j]) in (_HINGE, _SLIDE):
-                    res.scalar.append((jn, int(m.jnt_qposadr[j])))
-                prev, prev_anchor = child, a
-                pos, R = np.zeros(3), np.eye(3)
-            if not steps:
-                joint_el(f"{lname}_fixed", "fixed", parent_link, lname, pos, R)
-            elif prev != lname:
-                joint_el(f"{lname}_fixed", "fixed", prev, lname, -prev_anchor, np.eye(3))
-        # frames fixed to this body
-        if sites:
-            for s in range(m.nsite):
-                if m.site_bodyid[s] == b:
-                    sn = m.site(s).name or f"site{s}"
-                    add_frame(sn, lname, *_local_frame(m, b, m.site_pos[s], m.site_quat[s], int(m.site_sameframe[s])))
-        for fn, (body, p, q) in (extra_frames or {}).items():
-            if body == m.body(b).name:
-                add_frame(fn, lname, np.asarray(p, dtype=float), _quat_to_mat(np.asarray(q, dtype=float)))
+            self.add_joint_chain(b, lname, parent_link, js)
+        self.add_body_frames(b, lname)
         for c in range(1, m.nbody):
             if m.body_parentid[c] == b and c != b:
-                add_body(c, lname)
+                self.add_body(c, lname)
 
-    def add_frame(fname: str, body_link: str, p: np.ndarray, R: np.ndarray) -> None:
-        ln = fname if fname not in used else f"{fname}_frame"
-        if ln in used:
+    def add_frame(self, fname: str, body_link: str, p: np.ndarray, R: np.ndarray) -> None:
+        """A fixed massless link ``fname`` (``<fname>_frame`` if a link has that name) on ``body_link``."""
+        ln = fname if fname not in self.used else f"{fname}_frame"
+        if ln in self.used:
             raise MotionkitError(f"URDF export: frame name '{fname}' is taken")
-        new_link(ln)
-        frames[fname] = ln
-        joint_el(f"{ln}_fixed", "fixed", body_link, ln, p, R)
+        self.new_link(ln)
+        self.res.frames[fname] = ln
+        self.joint_el(f"{ln}_fixed", "fixed", body_link, ln, p, R)
 
-    add_body(root, None)
-    ET.indent(robot)
-    res.path.write_text('<?xml version="1.0"?>\n<!-- written by motionkit.urdf from the compiled MuJoCo model -->\n'
-                        + ET.tostring(robot, encoding="unicode") + "\n")
-    meta = {"root_link": res.root_link, "links": links, "frames": frames, "joints": res.joints,
-            "scalar": res.scalar, "balls": [[a, list(n)] for a, n in res.balls], "free_qposadr": res.free_qposadr,
-            "limits": res.limits}
-    (out_dir / "mapping.json").write_text(json.dumps(meta, indent=1))
-    return res
+    def write(self, out_dir: Path) -> None:
+        """``robot.urdf`` and ``mapping.json`` (the :class:`UrdfRobot` fields) into ``out_dir``."""
+        res = self.res
+        ET.indent(self.robot)
+        res.path.write_text('<?xml version="1.0"?>\n<!-- written by motionkit.urdf from the compiled MuJoCo model -->\n'
+                            + ET.tostring(self.robot, encoding="unicode") + "\n")
+        meta = {"root_link": res.root_link, "links": res.links, "frames": res.frames, "joints": res.joints,
+                "scalar": res.scalar, "balls": [[a, list(n)] for a, n in res.balls],
+                "free_qposadr": res.free_qposadr, "limits": res.limits}
+        (out_dir / "mapping.json").write_text(json.dumps(meta, indent=1))
+
+
+def export_urdf(
+    model: mujoco.MjModel,
+    out_dir: str | Path,
+    *,
+    name: str = "robot",
+    root_body: str | None = None,
+    meshes: str = "convert",
+    sites: bool = True,
+    extra_frames: dict[str, tuple[str, np.ndarray, np.ndarray]] | None = None,
+    velocity_limits: dict[str, float] | None = None,
+    effort_limits: dict[str, float] | None = None,
+) -> UrdfRobot:
+    """Write ``out_dir/robot.urdf`` (and ``out_dir/meshes/*.stl``) for ``model``.
+
+    ``root_body``: the body whose subtree is exported (default: the world's only
+    child). ``meshes``: ``"convert"`` (STL files) or ``"omit"``. ``sites``: add
+    a fixed link per site. ``extra_frames``: name -> (body, pos, quat wxyz) of
+    further fixed links. ``velocity_limits`` / ``effort_limits``: per MuJoCo
+    joint name (defaults 100 rad/s and the actuator force range or 1000).
+    """
+    if meshes not in ("convert", "omit"):
+        raise ValueError("meshes must be 'convert' or 'omit'")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    root = _root_body_id(model, root_body)
+    w = _UrdfWriter(model, out_dir, name, root, meshes, sites, extra_frames, velocity_limits or {},
+                    _effort_limits(model, effort_limits))
+    w.add_body(root, None)
+    w.write(out_dir)
+    return w.res
 
 
 def _load_mapping(out_dir: Path) -> UrdfRobot:
