@@ -60,6 +60,73 @@ def _portable_path(path: Path) -> str:
         return str(p)
 
 
+def _clamp_to_limits(spec: RobotSpec, m: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
+    """A copy of ``qpos`` with the hinge joints clamped to their limits. Joint limits are hard: this
+    clamps whatever a solver left (a no-op for limit-aware QPs)."""
+    qpos = qpos.copy()
+    hidx = spec.qpos_indices(spec.hinge_joints, m)
+    lim = spec.joint_limits(spec.hinge_joints)
+    qpos[:, hidx] = np.clip(qpos[:, hidx], lim[:, 0], lim[:, 1])
+    return qpos
+
+
+@dataclass
+class _Kinematics:
+    """Per-frame world positions of one kinematics pass over a trajectory (T frames)."""
+
+    foot_z: np.ndarray  # (T, 2) lowest sole point of each foot
+    soles: list[np.ndarray]  # per foot (T, points, 3)
+    feet: np.ndarray  # (T, 2, 3) foot bodies
+    hands: np.ndarray  # (T, hands, 3) hand bodies
+    site_pos: np.ndarray  # (T, targets, 3) IK target sites
+    site_mat: np.ndarray  # (T, targets, 3, 3)
+    cres: np.ndarray  # (T,) max |equality residual| (zeros without equalities)
+
+    def lift(self, off: np.ndarray) -> None:
+        """Shift every position up by ``off`` (T,) per frame: a vertical root offset moves positions by it
+        and leaves orientations and chain residuals unchanged."""
+        self.foot_z += off[:, None]
+        for arr in (self.feet, self.hands, self.site_pos, *self.soles):
+            arr[..., 2] += off.reshape((-1,) + (1,) * (arr.ndim - 2))
+
+
+def _kinematics(spec: RobotSpec, m: mujoco.MjModel, qpos: np.ndarray) -> _Kinematics:
+    """Sole, foot, hand and IK-site positions and equality residuals of every frame of ``qpos``."""
+    assert spec.ik is not None
+    d = mujoco.MjData(m)
+    T = qpos.shape[0]
+    feet_b = [m.body(spec.feet[s].body).id for s in ("left", "right")]
+    hand_b = [m.body(spec.hands[s]).id for s in ("left", "right") if s in spec.hands]
+    sites = [m.site(tg.site).id for tg in spec.ik.targets]
+    k = _Kinematics(foot_z=np.empty((T, 2)),
+                    soles=[np.empty((T, len(spec.feet[s].points), 3)) for s in ("left", "right")],
+                    feet=np.empty((T, 2, 3)), hands=np.empty((T, len(hand_b), 3)),
+                    site_pos=np.empty((T, len(sites), 3)), site_mat=np.empty((T, len(sites), 3, 3)), cres=np.zeros(T))
+    for t in range(T):
+        d.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(m, d)
+        k.foot_z[t] = sole_heights(spec, m, d)
+        for i, pts in enumerate(sole_points(spec, m, d)):
+            k.soles[i][t] = pts
+        k.feet[t] = d.xpos[feet_b]
+        k.hands[t] = d.xpos[hand_b]
+        k.site_pos[t] = d.site_xpos[sites]
+        k.site_mat[t] = d.site_xmat[sites].reshape(-1, 3, 3)
+        if m.neq:
+            k.cres[t] = equality_residual(m, d)
+    return k
+
+
+def _contact_labels(spec: RobotSpec, soles: list[np.ndarray], targets: Targets) -> np.ndarray:
+    """Contact labels from the robot's own feet (docs/formats.md): a sole point within [gait]
+    contact_height of the floor that does not slide faster than validate's skating threshold (planted,
+    or rolling over heel or toe); the human's label only where that speed is undefined."""
+    from motionkit.quality import Thresholds  # here, not at the top: motionkit.quality is the heavier import
+
+    return post.physical_contact(soles, targets.fps, spec.contact_height,
+                                 Thresholds.default().skating_max_p95, targets.contact)
+
+
 def finish_clip(
     spec: RobotSpec,
     qpos: np.ndarray,
@@ -76,56 +143,19 @@ def finish_clip(
     Returns the clip, the worst penetration (m) and the worst constraint residual.
     """
     m = spec.ik_model
-    d = mujoco.MjData(m)
-    T = qpos.shape[0]
-    qpos = qpos.copy()
     root_j = m.body(spec.root_body).jntadr[0]
     ra = m.jnt_qposadr[root_j]
-
     hinge = spec.hinge_joints
     hidx = spec.qpos_indices(hinge, m)
-    lim = spec.joint_limits(hinge)
-    # Joint limits are hard: clamp whatever a solver left (a no-op for limit-aware QPs).
-    qpos[:, hidx] = np.clip(qpos[:, hidx], lim[:, 0], lim[:, 1])
+    qpos = _clamp_to_limits(spec, m, qpos)
 
-    # One kinematics pass: the ground offset below moves the root vertically only, so
-    # positions shift by it and orientations and chain residuals are unchanged.
-    assert spec.ik is not None
-    feet_b = [m.body(spec.feet[s].body).id for s in ("left", "right")]
-    hand_b = [m.body(spec.hands[s]).id for s in ("left", "right") if s in spec.hands]
-    sites = [m.site(tg.site).id for tg in spec.ik.targets]
-    foot_z = np.empty((T, 2))
-    soles = [np.empty((T, len(spec.feet[s].points), 3)) for s in ("left", "right")]
-    feet = np.empty((T, 2, 3))
-    hands = np.empty((T, len(hand_b), 3))
-    site_pos = np.empty((T, len(sites), 3))
-    site_mat = np.empty((T, len(sites), 3, 3))
-    cres = np.zeros(T)
-    for t in range(T):
-        d.qpos[:] = qpos[t]
-        mujoco.mj_kinematics(m, d)
-        foot_z[t] = sole_heights(spec, m, d)
-        for i, pts in enumerate(sole_points(spec, m, d)):
-            soles[i][t] = pts
-        feet[t] = d.xpos[feet_b]
-        hands[t] = d.xpos[hand_b]
-        site_pos[t] = d.site_xpos[sites]
-        site_mat[t] = d.site_xmat[sites].reshape(-1, 3, 3)
-        if m.neq:
-            cres[t] = equality_residual(m, d)
-    off = post.ground_offsets(foot_z, targets.contact)
+    # One kinematics pass: the ground offset below moves the root vertically only (_Kinematics.lift).
+    kin = _kinematics(spec, m, qpos)
+    off = post.ground_offsets(kin.foot_z, targets.contact)
     qpos[:, ra + 2] += off
-    foot_z += off[:, None]
-    for arr in (feet, hands, site_pos, *soles):
-        arr[..., 2] += off.reshape((-1,) + (1,) * (arr.ndim - 2))
-    # Contact labels from the robot's own feet (docs/formats.md): a sole point within [gait]
-    # contact_height of the floor that does not slide faster than validate's skating threshold
-    # (planted, or rolling over heel or toe); the human's label only where that speed is undefined.
-    from motionkit.quality import Thresholds  # here, not at the top: motionkit.quality is the heavier import
-
-    contact = post.physical_contact(soles, targets.fps, spec.contact_height,
-                                    Thresholds.default().skating_max_p95, targets.contact)
-    resid, resid_rot = target_residuals(spec, site_pos, site_mat, targets)
+    kin.lift(off)
+    contact = _contact_labels(spec, kin.soles, targets)
+    resid, resid_rot = target_residuals(spec, kin.site_pos, kin.site_mat, targets)
 
     qvel = post.qvel_from_qpos(m, qpos, targets.fps)
     root_pos = qpos[:, ra : ra + 3]
@@ -151,16 +181,16 @@ def finish_clip(
         root_ang_vel_world=ang_w,
         root_lin_vel_local=post.vec_to_local(lin_w, heading),
         root_ang_vel_local=post.vec_to_local(ang_w, heading),
-        feet_pos_world=feet,
-        feet_pos_local=post.to_local(feet, root_pos, heading),
-        hands_pos_world=hands,
-        hands_pos_local=post.to_local(hands, root_pos, heading),
+        feet_pos_world=kin.feet,
+        feet_pos_local=post.to_local(kin.feet, root_pos, heading),
+        hands_pos_world=kin.hands,
+        hands_pos_local=post.to_local(kin.hands, root_pos, heading),
         foot_contact=contact.copy(),
         source_contact=np.asarray(targets.contact, dtype=bool).copy(),
-        foot_height=foot_z,
+        foot_height=kin.foot_z,
         ik_residual=resid,
         ik_residual_rot=resid_rot,
-        constraint_residual=cres,
+        constraint_residual=kin.cres,
         source_path=_portable_path(source) if source else "",
         source_sha256=sha256_file(source) if source and source.is_file() else "",
         skeleton=skeleton,
@@ -168,8 +198,8 @@ def finish_clip(
         solver_settings=solver_settings,
         skill=skill,
     )
-    penetration = float(max(0.0, -foot_z.min()))
-    return clip, penetration, float(cres.max())
+    penetration = float(max(0.0, -kin.foot_z.min()))
+    return clip, penetration, float(kin.cres.max())
 
 
 
