@@ -498,22 +498,148 @@ def _two_bone_target(h: HumanMotion, t: IKTarget, geom: RobotGeometry, pos: dict
     return a + along[:, None] * u + across[:, None] * w
 
 
+def _scale_factor(h: HumanMotion, spec: RobotSpec, geom: RobotGeometry) -> float:
+    """The human -> robot length scale of robot.toml [scale]: a fixed factor, the straight-leg pelvis
+    height ratio, or the leg length ratio."""
+    sc = spec.scale
+    if sc.rule == "fixed":
+        return float(sc.factor)
+    if sc.rule == "height":
+        return geom.straight_pelvis_height / h.straight_pelvis_height
+    return geom.leg_length / h.leg_length
+
+
+@dataclass
+class _Sources:
+    """Targets at the human's frame rate, filled in robot.toml's target order (later targets read
+    earlier ones)."""
+
+    pos: dict[str, np.ndarray] = field(default_factory=dict)  # (T, 3)
+    rot: dict[str, np.ndarray] = field(default_factory=dict)  # (T, 4) wxyz
+    sole: dict[str, np.ndarray] = field(default_factory=dict)  # (T,) foot targets' lowest-point height
+
+
+def _fold_to_reach(p: np.ndarray, h: HumanMotion, t: IKTarget, spec: RobotSpec, geom: RobotGeometry, side: int,
+                   src: _Sources) -> None:
+    """In place: a swing foot the leg cannot fold to (a runner's heel kicked up to the seat, on a leg
+    whose knee stops early) is moved out along the hip -> foot line to the reach the leg has: else the
+    IK drags the pelvis after it."""
+    assert spec.ik is not None
+    pelvis_t = next((o for o in spec.ik.targets if o.keypoint == "pelvis"), None)
+    if t.name in geom.foot_reach and pelvis_t is not None and pelvis_t.name in src.rot:
+        offset, reach = geom.foot_reach[t.name]
+        hip = src.pos[pelvis_t.name] + R.quat_to_matrix(src.rot[pelvis_t.name]) @ offset
+        v = p - hip
+        dist = np.linalg.norm(v, axis=-1)
+        w = 0.03  # m, width of the smooth bound (softplus): no kink in the trajectory
+        lim = reach + REACH_MARGIN
+        folded = lim + w * np.logaddexp(0.0, (dist - lim) / w)
+        swing = ~h.contact[:, side]
+        p[swing] = hip[swing] + v[swing] * (folded / dist.clip(1e-9))[swing, None]
+
+
+def _step_width_shift(p: np.ndarray, h: HumanMotion, t: IKTarget, geom: RobotGeometry, s: float,
+                      side: int) -> None:
+    """In place. Step width: the human's mean lateral foot offset from the pelvis becomes the robot's
+    nominal stance offset (robots' hips are wider or narrower than people's). Along the walking
+    direction's normal: the pelvis heading, low-passed so that its sway within a step does not drag a
+    planted foot sideways."""
+    yaw = lowpass(np.unwrap(R.yaw_of_matrix(h.frames["pelvis"])), h.fps, 0.5)
+    lateral_dir = np.stack([-np.sin(yaw), np.cos(yaw), np.zeros_like(yaw)], axis=-1)
+    rel = p - s * h.points["pelvis"]
+    human_lateral = float(np.median(np.sum(rel * lateral_dir, axis=-1)))
+    if t.name in geom.foot_lateral:
+        # Held still while the foot is planted (the heading turns under a planted foot
+        # and would slide it), blended in and out like the foot lock.
+        shift = (geom.foot_lateral[t.name] - human_lateral) * lateral_dir[:, :2]
+        shift, _ = lock_feet(shift, np.zeros(len(shift)), h.contact[:, side],
+                             blend_frames=int(round(ContactParams().blend_time * h.fps)))
+        p[:, :2] += shift
+
+
+def _foot_target(p: np.ndarray, h: HumanMotion, t: IKTarget, spec: RobotSpec, geom: RobotGeometry, s: float,
+                 frame: np.ndarray | None, src: _Sources) -> np.ndarray:
+    """In place on the scaled sole point ``p``: a foot target. A rigid robot foot cannot copy the toe
+    break: its pitch is clamped and the sole centre lifted so the lowest sole corner stays at the human's
+    height (recorded in ``src.sole``); then reach, swing clearance and step width. Returns its frame."""
+    assert spec.ik is not None
+    side = SIDES.index(t.keypoint.split("_")[0])
+    pitch = np.clip(h.foot_pitch[:, side], -spec.ik.max_foot_pitch, spec.ik.max_foot_pitch)
+    assert frame is not None
+    frame = R.axis_rotation("Z", R.yaw_of_matrix(frame)) @ R.axis_rotation("Y", pitch)
+    half = geom.foot_half_length[SIDES[side]]
+    src.sole[t.name] = p[:, 2].copy()  # the lowest point's height, before the pitch lift
+    p[:, 2] += half * np.abs(np.sin(pitch))
+    _fold_to_reach(p, h, t, spec, geom, side, src)
+    # A swinging foot stays clear of the floor (IK error would otherwise let it
+    # dip below the planted foot at touchdown and lift the whole robot).
+    swing = ~h.contact[:, side]
+    p[swing, 2] = np.maximum(p[swing, 2], spec.ik.swing_clearance)
+    _step_width_shift(p, h, t, geom, s, side)
+    return frame
+
+
+def _world_target(h: HumanMotion, t: IKTarget, spec: RobotSpec, geom: RobotGeometry, s: float,
+                  frame: np.ndarray | None, src: _Sources) -> tuple[np.ndarray, np.ndarray | None]:
+    """A world-frame target: the human point scaled by ``s``; the pelvis height affine, the feet by
+    :func:`_foot_target`. Returns (positions, frame)."""
+    p = _human_point(h, t.keypoint) * s
+    if t.keypoint == "pelvis":
+        # Affine in height: the straight-leg pelvis heights match, and the
+        # drop below straight (leg compression) scales with the leg ratio.
+        p[:, 2] = geom.straight_pelvis_height - s * (h.straight_pelvis_height - h.points["pelvis"][:, 2])
+    elif t.keypoint.endswith("_foot"):
+        frame = _foot_target(p, h, t, spec, geom, s, frame, src)
+    return p, frame
+
+
+def _relative_target(h: HumanMotion, t: IKTarget, spec: RobotSpec, geom: RobotGeometry, by_name: dict[str, IKTarget],
+                     frame: np.ndarray | None, src: _Sources) -> tuple[np.ndarray, np.ndarray | None]:
+    """A target in its parent target's frame (``by_name[t.relative_to]``): the human segment from the
+    anchor, scaled to the robot's segment length. Returns (positions, frame in the parent's frame)."""
+    assert spec.ik is not None and t.relative_to is not None
+    parent = by_name[t.relative_to]
+    Rp = h.frames.get(parent.keypoint)
+    if Rp is None:
+        raise MotionkitError(f"target '{t.name}': relative_to '{parent.name}' has no human frame")
+    human_len = h.chain_length(t.anchor, t.keypoint)
+    k = geom.segment[t.name] / human_len
+    rel = np.einsum("tji,tj->ti", Rp, _human_point(h, t.keypoint) - _human_point(h, t.anchor))
+    # Chain: when an earlier target in the same frame follows the anchor keypoint,
+    # hang this segment from that target (elbow -> hand), else from the robot anchor.
+    chain = next((o for o in spec.ik.targets[: spec.ik.targets.index(t)]
+                  if o.keypoint == t.anchor and o.relative_to == t.relative_to), None)
+    base = src.pos[chain.name] if chain is not None else geom.anchor_offset[t.name]
+    p = base + k * rel
+    if t.min_lateral is not None:
+        side = np.sign(geom.anchor_offset[t.name][1]) or 1.0
+        p[:, 1] = side * np.maximum(side * p[:, 1], t.min_lateral)
+    if frame is not None:
+        frame = np.einsum("tji,tjk->tik", Rp, frame)
+    return p, frame
+
+
+def _weight_scales(spec: RobotSpec, contact: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Per-frame weight multipliers of the foot targets: (orientation, position), the swing foot's
+    orientation and the stance foot's position scaled by robot.toml [ik]."""
+    assert spec.ik is not None
+    oscale, pscale = {}, {}
+    for t in spec.ik.targets:
+        if t.keypoint in ("left_foot", "right_foot"):
+            c = contact[:, SIDES.index(t.keypoint.split("_")[0])]
+            oscale[t.name] = np.where(c, 1.0, spec.ik.swing_orientation_factor)
+            pscale[t.name] = np.where(c, spec.ik.stance_position_factor, 1.0)
+    return oscale, pscale
+
+
 def build_targets(h: HumanMotion, spec: RobotSpec, geom: RobotGeometry, fps: float) -> Targets:
     """Scale ``h`` to the robot and resample to ``fps`` (see module doc)."""
     if spec.ik is None:
         raise MotionkitError(f"robot {spec.name} has no [ik] section", spec.directory / "robot.toml")
-    sc = spec.scale
-    if sc.rule == "fixed":
-        s = float(sc.factor)
-    elif sc.rule == "height":
-        s = geom.straight_pelvis_height / h.straight_pelvis_height
-    else:
-        s = geom.leg_length / h.leg_length
+    s = _scale_factor(h, spec, geom)
     ratio = geom.straight_pelvis_height / h.straight_pelvis_height  # reported only
     by_name: dict[str, IKTarget] = {t.name: t for t in spec.ik.targets}
-    pos_src: dict[str, np.ndarray] = {}
-    sole_src: dict[str, np.ndarray] = {}
-    rot_src: dict[str, np.ndarray] = {}
+    src = _Sources()
     # One rigid trunk: no torso target, or one on the pelvis target's body (Digit's base).
     pelvis_body = next((t.body for t in spec.ik.targets if t.keypoint == "pelvis"), None)
     rigid_trunk = all(t.body == pelvis_body for t in spec.ik.targets if t.keypoint == "torso")
@@ -522,92 +648,23 @@ def build_targets(h: HumanMotion, spec: RobotSpec, geom: RobotGeometry, fps: flo
         if t.keypoint == "pelvis" and rigid_trunk and "trunk" in h.frames:
             frame = h.frames["trunk"]
         if t.relative_to is None:
-            p = _human_point(h, t.keypoint) * s
-            if t.keypoint == "pelvis":
-                # Affine in height: the straight-leg pelvis heights match, and the
-                # drop below straight (leg compression) scales with the leg ratio.
-                p[:, 2] = geom.straight_pelvis_height - s * (h.straight_pelvis_height - h.points["pelvis"][:, 2])
-            elif t.keypoint.endswith("_foot"):
-                # A rigid robot foot cannot copy the toe break: clamp the pitch, and
-                # lift the sole centre so the lowest sole corner stays at the human's height.
-                side = SIDES.index(t.keypoint.split("_")[0])
-                pitch = np.clip(h.foot_pitch[:, side], -spec.ik.max_foot_pitch, spec.ik.max_foot_pitch)
-                assert frame is not None
-                frame = R.axis_rotation("Z", R.yaw_of_matrix(frame)) @ R.axis_rotation("Y", pitch)
-                half = geom.foot_half_length[SIDES[side]]
-                sole_src[t.name] = p[:, 2].copy()  # the lowest point's height, before the pitch lift
-                p[:, 2] += half * np.abs(np.sin(pitch))
-                # A swing foot the leg cannot fold to (a runner's heel kicked up to the seat, on a
-                # leg whose knee stops early) is moved out along the hip -> foot line to the reach
-                # the leg has: else the IK drags the pelvis after it.
-                pelvis_t = next((o for o in spec.ik.targets if o.keypoint == "pelvis"), None)
-                if t.name in geom.foot_reach and pelvis_t is not None and pelvis_t.name in rot_src:
-                    offset, reach = geom.foot_reach[t.name]
-                    hip = pos_src[pelvis_t.name] + R.quat_to_matrix(rot_src[pelvis_t.name]) @ offset
-                    v = p - hip
-                    dist = np.linalg.norm(v, axis=-1)
-                    w = 0.03  # m, width of the smooth bound (softplus): no kink in the trajectory
-                    lim = reach + REACH_MARGIN
-                    folded = lim + w * np.logaddexp(0.0, (dist - lim) / w)
-                    swing = ~h.contact[:, side]
-                    p[swing] = hip[swing] + v[swing] * (folded / dist.clip(1e-9))[swing, None]
-                # A swinging foot stays clear of the floor (IK error would otherwise let it
-                # dip below the planted foot at touchdown and lift the whole robot).
-                swing = ~h.contact[:, side]
-                p[swing, 2] = np.maximum(p[swing, 2], spec.ik.swing_clearance)
-                # Step width: the human's mean lateral foot offset from the pelvis becomes the
-                # robot's nominal stance offset (robots' hips are wider or narrower than people's).
-                # Along the walking direction's normal: the pelvis heading, low-passed so that
-                # its sway within a step does not drag a planted foot sideways.
-                yaw = lowpass(np.unwrap(R.yaw_of_matrix(h.frames["pelvis"])), h.fps, 0.5)
-                lateral_dir = np.stack([-np.sin(yaw), np.cos(yaw), np.zeros_like(yaw)], axis=-1)
-                rel = p - s * h.points["pelvis"]
-                human_lateral = float(np.median(np.sum(rel * lateral_dir, axis=-1)))
-                if t.name in geom.foot_lateral:
-                    # Held still while the foot is planted (the heading turns under a planted foot
-                    # and would slide it), blended in and out like the foot lock.
-                    shift = (geom.foot_lateral[t.name] - human_lateral) * lateral_dir[:, :2]
-                    shift, _ = lock_feet(shift, np.zeros(len(shift)), h.contact[:, side],
-                                         blend_frames=int(round(ContactParams().blend_time * h.fps)))
-                    p[:, :2] += shift
+            p, frame = _world_target(h, t, spec, geom, s, frame, src)
         else:
-            parent = by_name[t.relative_to]
-            Rp = h.frames.get(parent.keypoint)
-            if Rp is None:
-                raise MotionkitError(f"target '{t.name}': relative_to '{parent.name}' has no human frame")
-            human_len = h.chain_length(t.anchor, t.keypoint)
-            k = geom.segment[t.name] / human_len
-            rel = np.einsum("tji,tj->ti", Rp, _human_point(h, t.keypoint) - _human_point(h, t.anchor))
-            # Chain: when an earlier target in the same frame follows the anchor keypoint,
-            # hang this segment from that target (elbow -> hand), else from the robot anchor.
-            chain = next((o for o in spec.ik.targets[: spec.ik.targets.index(t)]
-                          if o.keypoint == t.anchor and o.relative_to == t.relative_to), None)
-            base = pos_src[chain.name] if chain is not None else geom.anchor_offset[t.name]
-            p = base + k * rel
-            if t.min_lateral is not None:
-                side = np.sign(geom.anchor_offset[t.name][1]) or 1.0
-                p[:, 1] = side * np.maximum(side * p[:, 1], t.min_lateral)
-            if frame is not None:
-                frame = np.einsum("tji,tjk->tik", Rp, frame)
+            p, frame = _relative_target(h, t, spec, geom, by_name, frame, src)
         if t.limb is not None:
-            p = _two_bone_target(h, t, geom, pos_src, rot_src)
-        pos_src[t.name] = p
+            p = _two_bone_target(h, t, geom, src.pos, src.rot)
+        src.pos[t.name] = p
         if frame is not None:
-            rot_src[t.name] = R.matrix_to_quat(frame)
-    pos = {n: resample_linear(p, h.fps, fps) for n, p in pos_src.items()}
-    quat = {n: resample_quat(R.quat_continuous(q), h.fps, fps) for n, q in rot_src.items()}
+            src.rot[t.name] = R.matrix_to_quat(frame)
+    pos = {n: resample_linear(p, h.fps, fps) for n, p in src.pos.items()}
+    quat = {n: resample_quat(R.quat_continuous(q), h.fps, fps) for n, q in src.rot.items()}
     T = next(iter(pos.values())).shape[0]
     for n in by_name:
         if n not in quat:
             quat[n] = np.tile([1.0, 0.0, 0.0, 0.0], (T, 1))
     contact = resample_linear(h.contact.astype(float), h.fps, fps) > 0.5
-    oscale, pscale = {}, {}
-    for t in spec.ik.targets:
-        if t.keypoint in ("left_foot", "right_foot"):
-            c = contact[:, SIDES.index(t.keypoint.split("_")[0])]
-            oscale[t.name] = np.where(c, 1.0, spec.ik.swing_orientation_factor)
-            pscale[t.name] = np.where(c, spec.ik.stance_position_factor, 1.0)
-    sole = {n: resample_linear(np.maximum(v, 0.0), h.fps, fps) for n, v in sole_src.items()}
+    oscale, pscale = _weight_scales(spec, contact)
+    sole = {n: resample_linear(np.maximum(v, 0.0), h.fps, fps) for n, v in src.sole.items()}
     joint_ref = {j: resample_linear(v, h.fps, fps) for j, v in knee_references(h, spec).items()}
     return Targets(fps=fps, names=list(by_name), pos=pos, quat=quat, contact=contact, scale=s, height_ratio=ratio,
                    orientation_scale=oscale, position_scale=pscale, sole_height=sole, joint_ref=joint_ref)
