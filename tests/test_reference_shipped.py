@@ -1,8 +1,11 @@
 """The shipped checkpoint (models/bhl, an old-format config: positional reward-weight tuples) loads, evaluates,
-runs a schedule and a policy check, and exports exactly as before the trainer redesign (issue 14).
+runs a schedule and a policy check, and exports exactly as recorded: a regression reference for the
+evaluation path.
 
-Recorded at commit a4bf1bd (trainer code as at 1b77484, before any of it changed) with
-``PYTHONPATH=. python -m tests.test_reference_shipped --record``. Compared exactly (floats round-trip
+First recorded at commit a4bf1bd (trainer code as at 1b77484, before the trainer redesign of issue 14) for
+the session-3 policy; the redesign passed it unchanged at the merge (14fd08d). models/bhl was then replaced
+by the session-4 policy (iteration 2400 of runs/s4_long, same old-format config) and the reference recorded
+again, with the merged code, by ``PYTHONPATH=. python -m tests.test_reference_shipped --record``. Compared exactly (floats round-trip
 through JSON); paths (which depend on the checkout) are left out. Same caveat as
 tests/test_reference_log.py: another torch build or CPU may round differently.
 """
