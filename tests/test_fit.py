@@ -260,7 +260,9 @@ def test_shipped_checkpoint_config_loads_as_its_reward_table():
     a = TrainConfig.from_dict(ck["config"], "checkpoint")
     b = TrainConfig.from_dict(tomllib.loads((PROJECT_ROOT / "models" / "bhl" / "config.toml").read_text()))
     assert a.to_dict() == b.to_dict()
-    assert a.reward.method == "amp" and a.reward.style.weight == 1.0 and a.reward.task.weight == 1.0
+    old = ck["config"]["train"]
+    assert a.reward.method == "amp" and a.reward.style.weight == old["w_style"] == 2.0
+    assert a.reward.task.weight == old.get("w_task", 1.0) == 1.0
     assert TrainConfig.from_dict(tomllib.loads(a.to_toml())).to_dict() == a.to_dict()
 
 
