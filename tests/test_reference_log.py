@@ -108,7 +108,14 @@ def test_training_log_equals_reference(dataset, tmp_path, name):
     got = run_case(ref["config"], dataset, tmp_path / "run")
     assert len(got["log"]) == len(ref["log"])
     for it, (g, r) in enumerate(zip(got["log"], ref["log"])):
-        assert g.keys() == r.keys(), f"{name} iteration {it}: logged keys differ"
+        # keys added after the reference: only the per-term reward breakdown ("<group>.<term>_reward"),
+        # whose terms sum to their group's logged value
+        added = set(g) - set(r)
+        assert set(r) <= set(g) and all("." in k and k.endswith("_reward") for k in added), \
+            f"{name} iteration {it}: logged keys differ: {sorted(set(r) ^ set(g))}"
+        for group in {k.split(".")[0] for k in added}:
+            parts = sum(g[k] for k in added if k.startswith(group + "."))
+            assert parts == pytest.approx(g[f"{group}_reward"], rel=1e-5, abs=1e-7), (name, it, group)
         diff = {k: (g[k], r[k]) for k in r if g[k] != r[k]}
         assert not diff, f"{name} iteration {it}: {diff}"
     assert got["param_sums"] == ref["param_sums"]

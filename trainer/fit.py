@@ -180,7 +180,7 @@ class Trainer:
         T, N = cfg.ppo.num_steps_per_env, env.num_envs
         self.amp_rollout = torch.zeros(T, N, env.amp_obs_dim, device=self.device)
         # the reward's breakdown per step ({group: (T, N)}, trainer.rewards.table) and the power P (W)
-        self.reward_rollout = {g: torch.zeros(T, N, device=self.device) for g in self.reward.groups}
+        self.reward_rollout = {g: torch.zeros(T, N, device=self.device) for g in self.reward.keys}
         self.power_rollout = torch.zeros(T, N, device=self.device)
 
         self.iteration = 0

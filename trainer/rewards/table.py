@@ -9,7 +9,9 @@ and, once the rollout is complete, ``+ w_style r_style`` (the discriminator scor
 batch). The groups are summed in that order; a group of weight 0 is left out. :meth:`RewardTable.step` returns
 the reward and its breakdown, ``{group: (N,) tensor}``, which the training loop stores and logs generically
 (:meth:`RewardTable.log_values`): ``<group>_reward`` is the group's mean contribution, except ``task_reward``
-and ``style_reward``, the paper's r_task and r_style before their weights.
+and ``style_reward``, the paper's r_task and r_style before their weights; each active term of the tracking
+and regularisation groups is also logged on its own, ``<group>.<term>_reward`` (its weighted contribution;
+the group's value is their sum).
 """
 
 from __future__ import annotations
@@ -41,6 +43,9 @@ class RewardTable:
         self.tracking = [(k, t.weight, t.scale) for k, t in exp_terms(cfg.tracking) if t.weight]
         self.regularization = [(k, t.weight, t.scale) for k, t in exp_terms(cfg.regularization) if t.weight]
         self.groups = [g for g in LOGGED if g == "task" or self._on(g)]
+        # the breakdown's keys: the groups, then each active tracking / regularisation term ("group.term")
+        self.keys = self.groups + [f"tracking.{k}" for k, _, _ in self.tracking] \
+            + [f"regularization.{k}" for k, _, _ in self.regularization]
 
     def _on(self, group: str) -> bool:
         c = self.cfg
@@ -57,10 +62,12 @@ class RewardTable:
         """``(reward (N,), breakdown)`` of one control step, without the style term."""
         c = self.cfg
         r_task = self.task(info)
+        terms: dict[str, torch.Tensor] = {}
         parts = {"task": r_task,
-                 "tracking": self._exp_sum(info.get("tracking"), self.tracking, r_task),
+                 "tracking": self._exp_sum(info.get("tracking"), self.tracking, r_task, "tracking", terms),
                  "energy": -c.energy.weight * info["power"] / self.robot_weight,
-                 "regularization": self._exp_sum(info["regularization"], self.regularization, r_task),
+                 "regularization": self._exp_sum(info["regularization"], self.regularization, r_task,
+                                                 "regularization", terms),
                  "air_time": self._air_time(info, r_task)}
         total = None
         for name, value in (("task", c.task.weight * r_task if c.task.weight else None),
@@ -72,12 +79,15 @@ class RewardTable:
             total = value if total is None else total + value
         if total is None or not isinstance(total, torch.Tensor):
             total = torch.zeros_like(r_task) + (total or 0.0)
-        return total, {g: parts[g] for g in self.groups}
+        return total, {**{g: parts[g] for g in self.groups}, **terms}
 
-    def _exp_sum(self, errors: dict[str, torch.Tensor] | None, terms, like: torch.Tensor) -> torch.Tensor:
+    def _exp_sum(self, errors: dict[str, torch.Tensor] | None, terms, like: torch.Tensor, group: str,
+                 each: dict[str, torch.Tensor]) -> torch.Tensor:
+        """sum_k w_k exp(-rho_k e_k) over ``terms``; each weighted term also goes into ``each["group.k"]``."""
         out = torch.zeros_like(like)
         for k, w, rho in terms:
-            out = out + w * exp_kernel(errors[k], rho)
+            each[f"{group}.{k}"] = term = w * exp_kernel(errors[k], rho)
+            out = out + term
         return out
 
     def _air_time(self, info: dict[str, Any], like: torch.Tensor) -> torch.Tensor:
