@@ -302,3 +302,42 @@ def test_paper_sample_budget_per_robot():
     assert s2r.reward.uses_regularization and s2r.domain_rand.enabled
     # a config extending paper keeps its own layout, [robots.g1] applies to paper.toml's own settings only
     assert resolve("small_cpu", "g1").env.num_envs == resolve("small_cpu", "bhl").env.num_envs
+
+
+def test_init_starts_a_new_run_from_a_checkpoint(data, capsys):
+    """--init: a fine-tune under another config takes over networks, optimisers, lr and the iteration count."""
+    ds = str(data / "bhl.h5")
+    src, ft = data / "init_src", data / "init_ft"
+    assert main(["fit", ds, "--robot", "bhl", *TINY, "--iterations", "3", "--out", str(src)]) == 0
+    ck, p_src = params(src)
+    # the Trainer holds exactly the checkpoint's networks after init_from, under a config with another reward
+    cfg = tiny_config()
+    cfg.reward.air_time.weight, cfg.reward.air_time.target = 1.0, 0.4
+    tr = Trainer(cfg, data / "bhl.h5", "bhl", None)
+    tr.init_from(ck)
+    assert tr.iteration == 3 and tr.wall_s == ck["wall_s"]
+    assert tr.ppo.learning_rate == ck["ppo"]["learning_rate"]
+    for k, v in tr.ppo.actor_critic.state_dict().items():
+        assert torch.equal(v, ck["ppo"]["actor_critic"][k]), k
+    for k, v in tr.amp.discriminator.state_dict().items():
+        assert torch.equal(v, ck["amp"]["discriminator"][k]), k
+    # the CLI: a new run directory that continues the iteration count and records its origin
+    assert main(["fit", ds, "--robot", "bhl", *TINY, "--init", str(src / "latest.pt"), "--set",
+                 "reward.air_time.weight=1.0", "--set", "reward.air_time.target=0.4", "--iterations", "5",
+                 "--out", str(ft)]) == 0
+    rec = json.loads((ft / "init.json").read_text())
+    import hashlib
+    assert rec["iteration"] == 3 and rec["sha256"] == hashlib.sha256((src / "latest.pt").read_bytes()).hexdigest()
+    log = [json.loads(x) for x in (ft / "log.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in log] == [3, 4]
+    assert "[reward.air_time]\nweight = 1.0\ntarget = 0.4" in (ft / "config.toml").read_text()
+    assert checkpoint.load(ft)["iteration"] == 5
+    capsys.readouterr()
+    # refused: with --resume, and into networks of another size (one line, exit 2)
+    assert main(["fit", ds, "--robot", "bhl", "--resume", "--init", str(src), "--out", str(src)]) == 2
+    assert "--init" in capsys.readouterr().err
+    bad = [a if a != "policy.actor_hidden=[32]" else "policy.actor_hidden=[16]" for a in TINY]
+    assert main(["fit", ds, "--robot", "bhl", *bad, "--init", str(src), "--iterations", "4",
+                 "--out", str(data / "init_bad")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "do not fit this config" in err and len(err.splitlines()) == 1

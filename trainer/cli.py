@@ -104,6 +104,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         if args.config is not None:
             raise MotionkitError("--resume continues with the run's stored config; drop --config "
                                  "(use --set train.iterations=N to extend the run)")
+        if args.init is not None:
+            raise MotionkitError("--init starts a new run from a checkpoint; --resume continues this one: use one")
         ck = checkpoint.load_resume(out)
         cfg = resume_config(ck["config"], overrides)
     else:
@@ -174,8 +176,18 @@ def _fit(args: argparse.Namespace, cfg: TrainConfig, ck: dict | None, dataset: P
                           "wrote no checkpoint[/]")
         for p in stale:
             p.unlink(missing_ok=True)
+    init = checkpoint.load(args.init) if getattr(args, "init", None) and ck is None else None
     trainer = Trainer(cfg, dataset, args.robot, out, log=lambda m: console.print(f"[yellow]{m}[/]"),
                       parallel=parallel)
+    if init is not None:
+        try:
+            trainer.init_from(init)
+        except MotionkitError as e:
+            raise MotionkitError(str(e.args[0]) if e.args else str(e), args.init) from None
+        if parallel.is_main:
+            _write_init_record(out, Path(args.init), trainer.iteration)
+        console.print(f"starting from {args.init} (iteration {trainer.iteration}, {trainer.wall_s / 60:.1f} min); "
+                      f"config: this run's")
     if ck is not None:
         trainer.load_payload(ck)
         trainer.last_checkpoint = checkpoint.latest(out)
@@ -220,6 +232,20 @@ def _fit(args: argparse.Namespace, cfg: TrainConfig, ck: dict | None, dataset: P
         return 130
     console.print(f"done: {trainer.iteration} iterations, {trainer.wall_s:.1f} s; checkpoint {trainer.last_checkpoint}")
     return 0
+
+
+def _write_init_record(out: Path, source: Path, iteration: int) -> None:
+    """RUN/init.json: which checkpoint a ``--init`` run started from (path, sha256, iteration)."""
+    import hashlib
+    import json
+
+    from motionkit.fileio import atomic_output
+
+    src = source / "latest.pt" if source.is_dir() else source
+    digest = hashlib.sha256(src.read_bytes()).hexdigest()
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_output(out / "init.json", force=True) as tmp:
+        tmp.write_text(json.dumps({"checkpoint": str(src), "sha256": digest, "iteration": iteration}, indent=1) + "\n")
 
 
 def cmd_rollout(args: argparse.Namespace) -> int:
@@ -284,6 +310,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="physics backend (env.backend): mujoco = MuJoCo C on the host, warp = MuJoCo Warp on --device")
     f.add_argument("--seed", type=int, default=None, help="random seed (train.seed)")
     f.add_argument("--out", default=None, help="run directory (default runs/<dataset>_<robot>)")
+    f.add_argument("--init", metavar="CHECKPOINT", default=None,
+                   help="start a new run from another run's checkpoint (a fine-tune): its networks, normalisers, "
+                        "optimisers, learning rate, iteration count and wall time; this run's config (reward "
+                        "terms may differ, network sizes not); recorded in RUN/init.json")
     f.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint "
                                                           "(RUN/resume.pt)")
     f.add_argument("--force", action="store_true", help="start over in an --out that has checkpoints")

@@ -417,24 +417,7 @@ class Trainer:
         and the dataset loaders' generators are reseeded from (seed, rank,
         iteration).
         """
-        if ck.get("format") != "trainer.checkpoint":
-            raise MotionkitError("not a trainer checkpoint")
-        if ck["robot"] != self.robot.name:
-            raise MotionkitError(f"checkpoint is of robot {ck['robot']}, not {self.robot.name}")
-        if (ck["obs_dim"], ck["value_obs_dim"], ck["action_dim"]) != (self.env.obs_dim, self.env.value_obs_dim,
-                                                                       self.env.num_actions):
-            raise MotionkitError("checkpoint observation/action sizes do not match this environment")
-        self.iteration = int(ck["iteration"])
-        self.wall_s = float(ck["wall_s"])
-        self.ppo.load_state_dict(ck["ppo"])
-        self.amp.load_state_dict(ck["amp"])
-        rb, r = self.amp.replay_buffer, ck["replay"]
-        if r is not None:  # None in the policy-sized files (checkpoints/, latest.pt); resume.pt has it
-            n = int(r["size"])
-            rb.features[:n] = r["features"].to(rb.device)
-            if rb.condition is not None and r["condition"] is not None:
-                rb.condition[:n] = r["condition"].to(rb.device)
-            rb.ptr, rb.size = int(r["ptr"]), n
+        self._load_shared(ck)
         if not self.parallel.is_main:
             self._reseed(distributed.resume_seed(self.cfg.train.seed, self.parallel.rank, self.iteration))
             return
@@ -451,6 +434,43 @@ class Trainer:
         self.ref_loader.rng.bit_generator.state = ck["ref_rng"]
         self.episode_lengths.extend(ck["episode_lengths"])
         self.episode_returns.extend(ck["episode_returns"])
+
+    def init_from(self, ck: dict[str, Any]) -> None:
+        """Start this run from another run's checkpoint (``trainer fit --init``, a fine-tune).
+
+        Taken over: the networks with their normalisers, the optimisers and the learning rate, the replay buffer
+        when the file has one (``resume.pt``), the iteration count and the wall time, so that the curves and a
+        run's total budget (``train.iterations``, ``train.max_wall_s``) continue from it. Not taken over: the
+        configuration (this run's own: reward terms and weights may differ from the checkpoint's, network sizes
+        may not), the simulations and the random generators (new episodes from this run's seed).
+        """
+        try:
+            self._load_shared(ck)
+        except RuntimeError as e:  # load_state_dict: other layer sizes
+            first = str(e).strip().splitlines()[0] if str(e).strip() else e.__class__.__name__
+            raise MotionkitError(f"checkpoint networks do not fit this config ({first})") from None
+
+    def _load_shared(self, ck: dict[str, Any]) -> None:
+        """Checks a checkpoint against this run and loads what every rank shares: iteration, wall time, networks
+        with normalisers, optimisers, learning rate and (when present) the replay buffer."""
+        if ck.get("format") != "trainer.checkpoint":
+            raise MotionkitError("not a trainer checkpoint")
+        if ck["robot"] != self.robot.name:
+            raise MotionkitError(f"checkpoint is of robot {ck['robot']}, not {self.robot.name}")
+        if (ck["obs_dim"], ck["value_obs_dim"], ck["action_dim"]) != (self.env.obs_dim, self.env.value_obs_dim,
+                                                                       self.env.num_actions):
+            raise MotionkitError("checkpoint observation/action sizes do not match this environment")
+        self.iteration = int(ck["iteration"])
+        self.wall_s = float(ck["wall_s"])
+        self.ppo.load_state_dict(ck["ppo"])
+        self.amp.load_state_dict(ck["amp"])
+        rb, r = self.amp.replay_buffer, ck.get("replay")
+        if r is not None:  # None in the policy-sized files (checkpoints/, latest.pt); resume.pt has it
+            n = int(r["size"])
+            rb.features[:n] = r["features"].to(rb.device)
+            if rb.condition is not None and r["condition"] is not None:
+                rb.condition[:n] = r["condition"].to(rb.device)
+            rb.ptr, rb.size = int(r["ptr"]), n
 
     def _reseed(self, seed: int) -> None:
         """New torch, reference-window and RSI-state streams from one seed (the offsets used at the start)."""
