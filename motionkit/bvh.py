@@ -325,33 +325,34 @@ def _parse_end_site(lex: _Lexer, h: _Hierarchy, parent: int) -> None:
 # --------------------------------------------------------------------------- motion section
 
 
-def _parse_motion(lines: list[str], start: int, h: _Hierarchy, path: Path) -> tuple[np.ndarray, float, int, list[int]]:
-    """Returns ``(frames (T, C), frame_time, frames_line)``."""
-    i = start
-    n = len(lines)
+def _next_nonblank(lines: list[str], j: int) -> int:
+    """Index of the first non-blank line at or after ``j`` (``len(lines)`` when none)."""
+    while j < len(lines) and not lines[j].strip():
+        j += 1
+    return j
 
-    def next_nonblank(j: int) -> int:
-        while j < n and not lines[j].strip():
-            j += 1
-        return j
 
-    i = next_nonblank(i)
-    if i >= n:
-        raise BVHError("missing 'Frames:' after MOTION", path, max(n, 1))
+def _parse_frame_count(lines: list[str], i: int, path: Path) -> int:
+    """The ``Frames: N`` line at index ``i``: N, positive."""
+    if i >= len(lines):
+        raise BVHError("missing 'Frames:' after MOTION", path, max(len(lines), 1))
     m = _FRAMES_RE.match(lines[i])
     if m is None:
         raise BVHError(f"expected 'Frames: N', found {lines[i].strip()!r}", path, i + 1)
-    frames_line = i + 1
     try:
         num_frames = int(m.group(1))
     except ValueError:
         raise BVHError(f"invalid frame count {m.group(1)!r} after 'Frames:'", path, i + 1) from None
     if num_frames <= 0:
         raise BVHError(f"frame count must be positive, found {num_frames}", path, i + 1)
+    return num_frames
 
-    i = next_nonblank(i + 1)
-    if i >= n:
-        raise BVHError("missing 'Frame Time:' after 'Frames:'", path, max(n, 1))
+
+def _parse_frame_time(lines: list[str], i: int, num_frames: int, path: Path) -> float:
+    """The ``Frame Time: SECONDS`` line at index ``i``: seconds, within :data:`FRAME_TIME_RANGE`, and
+    ``num_frames`` of them within :data:`MAX_DURATION_S`."""
+    if i >= len(lines):
+        raise BVHError("missing 'Frame Time:' after 'Frames:'", path, max(len(lines), 1))
     m = _FRAME_TIME_RE.match(lines[i])
     if m is None:
         raise BVHError(f"expected 'Frame Time: SECONDS', found {lines[i].strip()!r}", path, i + 1)
@@ -368,12 +369,13 @@ def _parse_motion(lines: list[str], start: int, h: _Hierarchy, path: Path) -> tu
     if num_frames * frame_time > MAX_DURATION_S:
         raise BVHError(f"implausible duration {num_frames} frames x {frame_time:g} s = {num_frames * frame_time:.0f} s "
                        f"(more than {MAX_DURATION_S:g} s)", path, i + 1)
+    return frame_time
 
-    data_start = i + 1
+
+def _frame_linenos(lines: list[str], data_start: int, num_frames: int, frames_line: int, path: Path) -> list[int]:
+    """1-based line numbers of the non-blank lines from index ``data_start`` on: exactly ``num_frames`` of them."""
+    n = len(lines)
     linenos = [j + 1 for j in range(data_start, n) if lines[j].strip()]
-    num_channels = sum(len(c) for c in h.channels)
-    if num_channels == 0:
-        raise BVHError("the hierarchy has no channels", path, frames_line)
     if len(linenos) < num_frames:
         raise BVHError(
             f"truncated MOTION section: 'Frames:' says {num_frames} frames but only "
@@ -387,8 +389,12 @@ def _parse_motion(lines: list[str], start: int, h: _Hierarchy, path: Path) -> tu
             path,
             linenos[num_frames],
         )
-    texts = [lines[j - 1] for j in linenos]
+    return linenos
 
+
+def _load_frame_values(texts: list[str], linenos: list[int], num_frames: int, num_channels: int,
+                       path: Path) -> np.ndarray:
+    """The frame lines ``texts`` as a (num_frames, num_channels) array (fast parse; the precise error otherwise)."""
     try:
         values = np.loadtxt(texts, dtype=np.float64, comments=None, ndmin=2)
     except ValueError:
@@ -396,7 +402,11 @@ def _parse_motion(lines: list[str], start: int, h: _Hierarchy, path: Path) -> tu
     if values is None or values.shape != (num_frames, num_channels):
         _diagnose_frames(texts, linenos, num_channels, path)
         raise BVHError("could not parse the MOTION section", path, linenos[0])  # pragma: no cover
+    return values
 
+
+def _check_frame_values(h: _Hierarchy, values: np.ndarray, linenos: list[int], path: Path) -> None:
+    """Every channel value finite, every rotation within :data:`MAX_ROTATION_DEG`."""
     finite = np.isfinite(values)
     if not finite.all():
         r, c = np.argwhere(~finite)[0]
@@ -413,6 +423,23 @@ def _parse_motion(lines: list[str], start: int, h: _Hierarchy, path: Path) -> tu
             joint, chan = _column_name(h, c)
             raise BVHError(f"implausible rotation {values[r, c]:g} degrees in frame {r + 1} ({joint} {chan}; "
                            f"more than {MAX_ROTATION_DEG:g})", path, linenos[r])
+
+
+def _parse_motion(lines: list[str], start: int, h: _Hierarchy, path: Path) -> tuple[np.ndarray, float, int, list[int]]:
+    """The MOTION section from line index ``start`` on: ``(frames (T, C), frame_time, frames_line, linenos)``,
+    ``frames_line`` the 1-based line of ``Frames:`` and ``linenos`` those of the frame lines."""
+    i = _next_nonblank(lines, start)
+    num_frames = _parse_frame_count(lines, i, path)
+    frames_line = i + 1
+    i = _next_nonblank(lines, i + 1)
+    frame_time = _parse_frame_time(lines, i, num_frames, path)
+    num_channels = sum(len(c) for c in h.channels)
+    if num_channels == 0:
+        raise BVHError("the hierarchy has no channels", path, frames_line)
+    linenos = _frame_linenos(lines, i + 1, num_frames, frames_line, path)
+    texts = [lines[j - 1] for j in linenos]
+    values = _load_frame_values(texts, linenos, num_frames, num_channels, path)
+    _check_frame_values(h, values, linenos, path)
     return values, frame_time, frames_line, linenos
 
 
