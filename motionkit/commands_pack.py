@@ -122,16 +122,10 @@ def _skills_table(ds: Any) -> Any:
     return t
 
 
-def cmd_inspect(args: argparse.Namespace) -> int:
-    import numpy as np
+def _print_summary(c: Any, ds: Any, path: Path) -> None:
+    """The dataset's name, file, description, robot, observation layout and size, then the skills table."""
     from rich.markup import escape
-    from rich.table import Table
 
-    from motionkit.dataset import read_dataset
-
-    path = Path(args.dataset)
-    ds = read_dataset(path)
-    c = _console()
     c.print(f"[bold]{escape(ds.name)}[/bold]  {escape(str(path))}  ({path.stat().st_size / 1e6:.2f} MB, "
             f"schema motionkit.amp_dataset v1)", highlight=False)
     if ds.description:
@@ -143,6 +137,12 @@ def cmd_inspect(args: argparse.Namespace) -> int:
             f"reference states qpos {ds.qpos.shape[1]}, qvel {ds.qvel.shape[1]}", highlight=False)
     c.print(_skills_table(ds))
 
+
+def _clips_table(ds: Any) -> Any:
+    """One row per packed clip: skill, frames, windows, the start of its sha256."""
+    import numpy as np
+    from rich.table import Table
+
     clips = Table(title="clips")
     for col in ("#", "clip", "skill", "frames", "windows", "sha256"):
         clips.add_column(col, justify="right" if col in ("#", "frames", "windows") else "left")
@@ -150,7 +150,12 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     for k, name in enumerate(ds.clip_names):
         clips.add_row(str(k), name, ds.skill_names[ds.clip_skill[k]], str(ds.clip_frames[k]), str(wcount[k]),
                       ds.clip_sha256[k][:12])
-    c.print(clips)
+    return clips
+
+
+def _layout_table(ds: Any) -> Any:
+    """One row per feature group of a history step (and the window's one-hot): columns, unit, noise, statistics."""
+    from rich.table import Table
 
     lay = Table(title="feature layout (one history step; the window repeats it for t-2, t-1, t, then the one-hot)")
     for col in ("group", "columns", "width", "unit", "frame", "noise cols", "mean |mean|", "mean std"):
@@ -163,42 +168,60 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     if ds.one_hot_width:
         hd = ds.history * ds.feature_dim
         lay.add_row("one-hot (window only)", f"[{hd}, {ds.obs_dim})", str(ds.one_hot_width), "1", "-", "0", "-", "-")
-    c.print(lay)
-    c.print(f"joints (actuator order): {escape(', '.join(ds.joints))}", highlight=False, soft_wrap=True)
-    c.print(f"feet: {escape(', '.join(ds.feet_bodies))}; hands: {escape(', '.join(ds.hand_bodies) or 'none')}",
-            highlight=False)
+    return lay
 
-    if ds.noise:
-        n = ds.noise
-        c.print(f"[bold]noise substitution[/bold]: groups {', '.join(n['groups'])} -> N(0, {n['sigma']:g}^2) "
-                f"positions, seed {n['seed']}, correlation {n.get('correlation_s', 0):g} s; velocities: "
-                f"{n.get('velocity', '')}", highlight=False)
-        c.print(f"  {len(n['columns'])} columns: {escape(', '.join(n['columns']))}", highlight=False, soft_wrap=True)
-        cols = ds.layout.joint_columns(n["joints"])
-        msg = "  measured over all frames:"
-        for gname, idx in cols.items():
-            msg += f" {gname} mean {ds.feature_mean[idx].mean():+.4f}, std {ds.feature_std[idx].mean():.4f};"
-        c.print(msg.rstrip(";"), highlight=False)
-    else:
+
+def _print_noise(c: Any, ds: Any) -> None:
+    """The noise substitution: groups, distribution, columns, and the measured statistics of its joints."""
+    from rich.markup import escape
+
+    if not ds.noise:
         c.print("noise substitution: none", highlight=False)
-    if ds.cycles:
-        cy = ds.cycles
-        c.print(f"[bold]cycles[/bold] (MT): every clip cut to its most periodic segment (min {cy['min_s']:g} s, "
-                f"max {cy['max_s']:g} s, tolerance {cy['tolerance']:g})", highlight=False)
-        for k in cy["clips"]:
-            c.print(f"  {escape(k['clip'])}: frames [{k['start']}, {k['stop']}) of {k['frames']} "
-                    f"({k['period_s']:.2f} s), score {k['score']:.3f}, loop moves the root "
-                    f"({k['loop_displacement'][0]:+.2f}, {k['loop_displacement'][1]:+.2f}) m, "
-                    f"{math.degrees(k['loop_yaw']):+.1f} deg", highlight=False, soft_wrap=True)
+        return
+    n = ds.noise
+    c.print(f"[bold]noise substitution[/bold]: groups {', '.join(n['groups'])} -> N(0, {n['sigma']:g}^2) "
+            f"positions, seed {n['seed']}, correlation {n.get('correlation_s', 0):g} s; velocities: "
+            f"{n.get('velocity', '')}", highlight=False)
+    c.print(f"  {len(n['columns'])} columns: {escape(', '.join(n['columns']))}", highlight=False, soft_wrap=True)
+    cols = ds.layout.joint_columns(n["joints"])
+    msg = "  measured over all frames:"
+    for gname, idx in cols.items():
+        msg += f" {gname} mean {ds.feature_mean[idx].mean():+.4f}, std {ds.feature_std[idx].mean():.4f};"
+    c.print(msg.rstrip(";"), highlight=False)
 
-    if args.columns:
-        t = Table(title="feature columns")
-        for col in ("#", "column", "mean", "std", "noise"):
-            t.add_column(col, justify="right" if col in ("#", "mean", "std") else "left")
-        for i, name in enumerate(ds.layout.column_names):
-            t.add_row(str(i), name, f"{ds.feature_mean[i]:+.4f}", f"{ds.feature_std[i]:.4f}",
-                      "yes" if ds.noise_columns[i] else "")
-        c.print(t)
+
+def _print_cycles(c: Any, ds: Any) -> None:
+    """The [cycles] cut (MT datasets): its settings and each clip's segment; nothing without one."""
+    from rich.markup import escape
+
+    if not ds.cycles:
+        return
+    cy = ds.cycles
+    c.print(f"[bold]cycles[/bold] (MT): every clip cut to its most periodic segment (min {cy['min_s']:g} s, "
+            f"max {cy['max_s']:g} s, tolerance {cy['tolerance']:g})", highlight=False)
+    for k in cy["clips"]:
+        c.print(f"  {escape(k['clip'])}: frames [{k['start']}, {k['stop']}) of {k['frames']} "
+                f"({k['period_s']:.2f} s), score {k['score']:.3f}, loop moves the root "
+                f"({k['loop_displacement'][0]:+.2f}, {k['loop_displacement'][1]:+.2f}) m, "
+                f"{math.degrees(k['loop_yaw']):+.1f} deg", highlight=False, soft_wrap=True)
+
+
+def _columns_table(ds: Any) -> Any:
+    """One row per feature column (``--columns``): mean, std, whether noise replaces it."""
+    from rich.table import Table
+
+    t = Table(title="feature columns")
+    for col in ("#", "column", "mean", "std", "noise"):
+        t.add_column(col, justify="right" if col in ("#", "mean", "std") else "left")
+    for i, name in enumerate(ds.layout.column_names):
+        t.add_row(str(i), name, f"{ds.feature_mean[i]:+.4f}", f"{ds.feature_std[i]:.4f}",
+                  "yes" if ds.noise_columns[i] else "")
+    return t
+
+
+def _print_quality(c: Any, ds: Any) -> None:
+    """The quality gate: the exclude-failed setting, the excluded clips and the packed clips that fail."""
+    from rich.markup import escape
 
     q = ds.quality
     bad = q.get("failed_included", [])
@@ -210,6 +233,29 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     for e in bad:
         c.print(f"  [red]packed although failing[/red] {escape(e['clip'])} ({escape(e['skill'])}): "
                 f"{escape('; '.join(e['reasons']))}", highlight=False, soft_wrap=True)
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    """`motionkit inspect`: the summary, clips, feature layout, joints, noise, cycles, (columns,) quality and
+    provenance of an AMP dataset, (then its spec)."""
+    from rich.markup import escape
+
+    from motionkit.dataset import read_dataset
+
+    path = Path(args.dataset)
+    ds = read_dataset(path)
+    c = _console()
+    _print_summary(c, ds, path)
+    c.print(_clips_table(ds))
+    c.print(_layout_table(ds))
+    c.print(f"joints (actuator order): {escape(', '.join(ds.joints))}", highlight=False, soft_wrap=True)
+    c.print(f"feet: {escape(', '.join(ds.feet_bodies))}; hands: {escape(', '.join(ds.hand_bodies) or 'none')}",
+            highlight=False)
+    _print_noise(c, ds)
+    _print_cycles(c, ds)
+    if args.columns:
+        c.print(_columns_table(ds))
+    _print_quality(c, ds)
     c.print(f"provenance: motionkit {escape(ds.motionkit_version)}, spec {escape(ds.spec_path or '(text)')}, "
             f"{ds.num_clips} clip sha256s (see the clips table)", highlight=False)
     if args.spec:
