@@ -225,6 +225,7 @@ def log_clips(
 
 
 def _log_item(rec: object, item: ViewItem, offset: np.ndarray, skeleton_offset: float) -> None:
+    """Log one clip under ``world/<label>``, ``report/<label>`` and ``plots/<label>`` (see the module doc)."""
     import rerun as rr
 
     clip, spec = item.clip, item.spec
@@ -232,22 +233,41 @@ def _log_item(rec: object, item: ViewItem, offset: np.ndarray, skeleton_offset: 
     if clip.qpos.shape[1] != m.nq:
         raise MotionkitError(f"clip {clip.clip}: qpos has {clip.qpos.shape[1]} columns, robot {spec.name} has "
                              f"nq = {m.nq}")
-    T = clip.num_frames
-    frames = np.arange(T)
+    frames = np.arange(clip.num_frames)
     times = frames / clip.fps
     idx = [rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("time", duration=times)]
     root = f"world/{item.label}"
     rec.log(root, rr.Transform3D(translation=offset), static=True)
+    _log_robot(rec, root, m, clip.qpos, idx)
+    _log_contacts(rec, root, item, idx)
+    if item.report is not None:
+        _log_flags(rec, root, item.report, clip)
+        _log_report(rec, item.label, item.report, clip)
+    if item.bvh is not None:
+        _log_skeleton(rec, root, item.bvh, clip, skeleton_offset)
+    _log_joint_series(rec, f"plots/{item.label}", clip, spec, idx)
+    _log_clip_series(rec, f"plots/{item.label}", item, idx)
 
-    # ---- robot: static geometry per body, world pose per frame
+
+def _body_poses(m: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World positions (T, nbody, 3) and wxyz quaternions (T, nbody, 4) of every body of ``m`` at each ``qpos``."""
+    T = qpos.shape[0]
     d = mujoco.MjData(m)
     pos = np.empty((T, m.nbody, 3))
     quat = np.empty((T, m.nbody, 4))
     for t in range(T):
-        d.qpos[:] = clip.qpos[t]
+        d.qpos[:] = qpos[t]
         mujoco.mj_kinematics(m, d)
         pos[t] = d.xpos
         quat[t] = d.xquat
+    return pos, quat
+
+
+def _log_robot(rec: object, root: str, m: mujoco.MjModel, qpos: np.ndarray, idx: list) -> None:
+    """``<root>/robot/<body>``: each body's visual geometry (static, body frame) and its world pose per frame."""
+    import rerun as rr
+
+    pos, quat = _body_poses(m, qpos)
     for b, arche in body_geometry(m).items():
         path = f"{root}/robot/{_label(m.body(b).name)}"
         for kind, a in arche.items():
@@ -255,65 +275,96 @@ def _log_item(rec: object, item: ViewItem, offset: np.ndarray, skeleton_offset: 
         rec.send_columns(path, indexes=idx, columns=rr.Transform3D.columns(
             translation=pos[:, b].astype(np.float32), quaternion=_xyzw(quat[:, b])))
 
-    # ---- foot contacts and flagged frames
-    rep = item.report
+
+def _log_contacts(rec: object, root: str, item: ViewItem, idx: list) -> None:
+    """``<root>/contacts``: a green point at each foot's sole centre on its contact frames (none: nothing logged)."""
+    import rerun as rr
+
+    clip, rep = item.clip, item.report
     if rep is not None and rep.series is not None:
         centres = rep.series.sole_centre
     else:
         centres = clip.feet_pos_world
     contact = np.asarray(clip.foot_contact, dtype=bool)
-    pts = [centres[t, contact[t]] for t in range(T)]
+    pts = [centres[t, contact[t]] for t in range(clip.num_frames)]
     lens = [len(p) for p in pts]
     if sum(lens):
         rec.send_columns(f"{root}/contacts", indexes=idx, columns=rr.Points3D.columns(
             positions=np.concatenate(pts).astype(np.float32), colors=np.tile(GREEN, (sum(lens), 1)),
             radii=np.full(sum(lens), 0.03, dtype=np.float32)).partition(lens))
-    if rep is not None:
-        flags: dict[int, list[str]] = {}
-        for check, runs in rep.flagged_frames.items():
-            for s, e in runs:
-                for f in range(s, min(e, T)):
-                    flags.setdefault(f, []).append(check)
-        if flags:
-            fr = np.array(sorted(flags))
-            p = clip.root_pos[fr] + np.array([0.0, 0.0, 0.6])
-            rec.send_columns(f"{root}/failed", indexes=[rr.TimeColumn("frame", sequence=fr),
-                                                        rr.TimeColumn("time", duration=fr / clip.fps)],
-                             columns=rr.Points3D.columns(
-                                 positions=p.astype(np.float32), colors=np.tile(RED, (len(fr), 1)),
-                                 radii=np.full(len(fr), 0.05, dtype=np.float32),
-                                 labels=[", ".join(flags[f]) for f in fr]))
-            # clear the marker on frames without a flag
-            clear = np.setdiff1d(frames, fr)
-            if clear.size:
-                rec.send_columns(f"{root}/failed", indexes=[rr.TimeColumn("frame", sequence=clear),
-                                                            rr.TimeColumn("time", duration=clear / clip.fps)],
-                                 columns=rr.Points3D.columns(positions=np.zeros((0, 3), np.float32))
-                                 .partition(np.zeros(clear.size, dtype=int)))
-        text = [f"# {clip.robot} / {clip.clip}: {'PASS' if rep.passed else 'FAIL'}", ""]
-        text += [f"- {r}" for r in rep.reasons] or ["all checks passed"]
-        rec.log(f"report/{item.label}", rr.TextDocument("\n".join(text), media_type="text/markdown"), static=True)
 
-    # ---- source skeleton
-    if item.bvh is not None:
-        kp, bones = source_skeleton(item.bvh, clip)
-        names = list(kp)
-        n = min(T, next(iter(kp.values())).shape[0])
-        P = np.stack([kp[k][:n] for k in names], axis=1).astype(np.float32)  # (n, K, 3)
-        sk = f"{root}/skeleton"
-        rec.log(sk, rr.Transform3D(translation=[0.0, skeleton_offset, 0.0]), static=True)
-        sidx = [rr.TimeColumn("frame", sequence=frames[:n]), rr.TimeColumn("time", duration=times[:n])]
-        rec.send_columns(f"{sk}/points", indexes=sidx, columns=rr.Points3D.columns(
-            positions=P.reshape(-1, 3), colors=np.tile(SKELETON_COLOR, (n * len(names), 1)),
-            radii=np.full(n * len(names), 0.02, dtype=np.float32)).partition([len(names)] * n))
-        bi = [(names.index(a), names.index(b)) for a, b in bones]
-        strips = P[:, [[a, b] for a, b in bi]].reshape(n * len(bi), 2, 3)
-        rec.send_columns(f"{sk}/bones", indexes=sidx, columns=rr.LineStrips3D.columns(
-            strips=list(strips), colors=np.tile(SKELETON_COLOR, (n * len(bi), 1)),
-            radii=np.full(n * len(bi), 0.008, dtype=np.float32)).partition([len(bi)] * n))
 
-    # ---- time series
-    plots = f"plots/{item.label}"
+def _frame_flags(rep: QualityReport, T: int) -> dict[int, list[str]]:
+    """``{frame: [checks flagging it]}`` over the report's flagged runs, frames below ``T`` only."""
+    flags: dict[int, list[str]] = {}
+    for check, runs in rep.flagged_frames.items():
+        for s, e in runs:
+            for f in range(s, min(e, T)):
+                flags.setdefault(f, []).append(check)
+    return flags
+
+
+def _log_flags(rec: object, root: str, rep: QualityReport, clip: RobotClip) -> None:
+    """``<root>/failed``: a red point above the root, labelled with the checks, on every flagged frame, cleared on
+    the others (no flagged frame: nothing logged)."""
+    import rerun as rr
+
+    flags = _frame_flags(rep, clip.num_frames)
+    if not flags:
+        return
+    fr = np.array(sorted(flags))
+    p = clip.root_pos[fr] + np.array([0.0, 0.0, 0.6])
+    rec.send_columns(f"{root}/failed", indexes=[rr.TimeColumn("frame", sequence=fr),
+                                                rr.TimeColumn("time", duration=fr / clip.fps)],
+                     columns=rr.Points3D.columns(
+                         positions=p.astype(np.float32), colors=np.tile(RED, (len(fr), 1)),
+                         radii=np.full(len(fr), 0.05, dtype=np.float32),
+                         labels=[", ".join(flags[f]) for f in fr]))
+    # clear the marker on frames without a flag
+    clear = np.setdiff1d(np.arange(clip.num_frames), fr)
+    if clear.size:
+        rec.send_columns(f"{root}/failed", indexes=[rr.TimeColumn("frame", sequence=clear),
+                                                    rr.TimeColumn("time", duration=clear / clip.fps)],
+                         columns=rr.Points3D.columns(positions=np.zeros((0, 3), np.float32))
+                         .partition(np.zeros(clear.size, dtype=int)))
+
+
+def _log_report(rec: object, label: str, rep: QualityReport, clip: RobotClip) -> None:
+    """``report/<label>``: the quality verdict and its reasons as a markdown document (static)."""
+    import rerun as rr
+
+    text = [f"# {clip.robot} / {clip.clip}: {'PASS' if rep.passed else 'FAIL'}", ""]
+    text += [f"- {r}" for r in rep.reasons] or ["all checks passed"]
+    rec.log(f"report/{label}", rr.TextDocument("\n".join(text), media_type="text/markdown"), static=True)
+
+
+def _log_skeleton(rec: object, root: str, bvh: Path, clip: RobotClip, skeleton_offset: float) -> None:
+    """``<root>/skeleton``: the source BVH's keypoints and bones per frame, ``skeleton_offset`` to the robot's left."""
+    import rerun as rr
+
+    kp, bones = source_skeleton(bvh, clip)
+    names = list(kp)
+    n = min(clip.num_frames, next(iter(kp.values())).shape[0])
+    P = np.stack([kp[k][:n] for k in names], axis=1).astype(np.float32)  # (n, K, 3)
+    sk = f"{root}/skeleton"
+    rec.log(sk, rr.Transform3D(translation=[0.0, skeleton_offset, 0.0]), static=True)
+    frames = np.arange(clip.num_frames)
+    sidx = [rr.TimeColumn("frame", sequence=frames[:n]), rr.TimeColumn("time", duration=(frames / clip.fps)[:n])]
+    rec.send_columns(f"{sk}/points", indexes=sidx, columns=rr.Points3D.columns(
+        positions=P.reshape(-1, 3), colors=np.tile(SKELETON_COLOR, (n * len(names), 1)),
+        radii=np.full(n * len(names), 0.02, dtype=np.float32)).partition([len(names)] * n))
+    bi = [(names.index(a), names.index(b)) for a, b in bones]
+    strips = P[:, [[a, b] for a, b in bi]].reshape(n * len(bi), 2, 3)
+    rec.send_columns(f"{sk}/bones", indexes=sidx, columns=rr.LineStrips3D.columns(
+        strips=list(strips), colors=np.tile(SKELETON_COLOR, (n * len(bi), 1)),
+        radii=np.full(n * len(bi), 0.008, dtype=np.float32)).partition([len(bi)] * n))
+
+
+def _log_joint_series(rec: object, plots: str, clip: RobotClip, spec: RobotSpec, idx: list) -> None:
+    """``<plots>/joints/<joint>``: each joint's position, with its lower and upper limit where both are finite."""
+    import rerun as rr
+
+    T = clip.num_frames
     lim = spec.joint_limits(list(clip.joint_names))
     q = np.asarray(clip.joint_pos, dtype=float)
     for k, j in enumerate(clip.joint_names):
@@ -326,25 +377,33 @@ def _log_item(rec: object, item: ViewItem, offset: np.ndarray, skeleton_offset: 
             vals = q[:, k : k + 1]
             rec.log(path, rr.SeriesLines(names=[j]), static=True)
         rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=vals))
+
+
+def _log_series(rec: object, path: str, names: list[str], values: np.ndarray, idx: list) -> None:
+    """One plot: its series names (static) and the (T, k) ``values`` per frame."""
+    import rerun as rr
+
+    rec.log(path, rr.SeriesLines(names=names), static=True)
+    rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=values))
+
+
+def _log_clip_series(rec: object, plots: str, item: ViewItem, idx: list) -> None:
+    """``<plots>/``: IK residuals (position; orientation where the clip has them), foot heights, the item's extra
+    ``scalars`` and, with a quality report, floor penetration and self-collision depth."""
+    clip, rep = item.clip, item.report
     if clip.ik_residual.shape[1]:
-        rec.log(f"{plots}/ik_residual", rr.SeriesLines(names=list(clip.target_names)), static=True)
-        rec.send_columns(f"{plots}/ik_residual", indexes=idx, columns=rr.Scalars.columns(scalars=clip.ik_residual))
+        _log_series(rec, f"{plots}/ik_residual", list(clip.target_names), clip.ik_residual, idx)
     rot = getattr(clip, "ik_residual_rot", None)
     if rot is not None and np.asarray(rot).shape[1] == len(clip.target_names) and len(clip.target_names):
-        rec.log(f"{plots}/ik_residual_rot", rr.SeriesLines(names=list(clip.target_names)), static=True)
-        rec.send_columns(f"{plots}/ik_residual_rot", indexes=idx,
-                         columns=rr.Scalars.columns(scalars=np.asarray(rot)))
+        _log_series(rec, f"{plots}/ik_residual_rot", list(clip.target_names), np.asarray(rot), idx)
     fh = rep.series.sole_z if rep is not None and rep.series is not None else clip.foot_height
-    rec.log(f"{plots}/foot_height", rr.SeriesLines(names=["left", "right"]), static=True)
-    rec.send_columns(f"{plots}/foot_height", indexes=idx, columns=rr.Scalars.columns(scalars=fh))
+    _log_series(rec, f"{plots}/foot_height", ["left", "right"], fh, idx)
     for name, (names, vals) in item.scalars.items():
-        vals = np.asarray(vals, dtype=float).reshape(T, -1)
-        rec.log(f"{plots}/{_label(name)}", rr.SeriesLines(names=list(names)), static=True)
-        rec.send_columns(f"{plots}/{_label(name)}", indexes=idx, columns=rr.Scalars.columns(scalars=vals))
+        vals = np.asarray(vals, dtype=float).reshape(clip.num_frames, -1)
+        _log_series(rec, f"{plots}/{_label(name)}", list(names), vals, idx)
     if rep is not None and rep.series is not None:
-        rec.log(f"{plots}/depth", rr.SeriesLines(names=["floor penetration", "self-collision"]), static=True)
-        rec.send_columns(f"{plots}/depth", indexes=idx, columns=rr.Scalars.columns(
-            scalars=np.stack([rep.series.penetration, rep.series.self_collision], axis=1)))
+        _log_series(rec, f"{plots}/depth", ["floor penetration", "self-collision"],
+                    np.stack([rep.series.penetration, rep.series.self_collision], axis=1), idx)
 
 
 def write_rrd(
