@@ -177,41 +177,50 @@ def _robust_foot_yaw(v: np.ndarray, pelvis_yaw: np.ndarray, min_horizontal: floa
     return pelvis_yaw + rel
 
 
-def prepare_human(keypoints, contact: ContactParams = ContactParams(), filter_hz: float | None = None) -> HumanMotion:
-    """Normalise keypoints (see module doc). ``keypoints`` is a :class:`motionkit.skeleton.Keypoints`.
+# Keypoints prepare_human needs from every skeleton map.
+REQUIRED_KEYPOINTS = ("pelvis", "left_hip", "right_hip", "left_ankle", "right_ankle", "left_toe", "right_toe",
+                      "spine", "left_shoulder", "right_shoulder")
 
-    ``filter_hz`` low-passes the keypoint trajectories first (mocap jitter becomes
-    robot joint jitter otherwise); walking and running live well below 6 Hz.
-    """
+
+def _keypoint_tracks(keypoints, filter_hz: float | None) -> dict[str, np.ndarray]:
+    """Every keypoint's (T, 3) trajectory, low-passed at ``filter_hz``; an error naming a missing required one."""
     fps = float(keypoints.fps)
     P = {n: lowpass(np.asarray(keypoints.get(n), dtype=float), fps, filter_hz) for n in keypoints.names}
-    for need in ("pelvis", "left_hip", "right_hip", "left_ankle", "right_ankle", "left_toe", "right_toe",
-                 "spine", "left_shoulder", "right_shoulder"):
+    for need in REQUIRED_KEYPOINTS:
         if need not in P:
             raise MotionkitError(f"skeleton map gives no '{need}' keypoint", keypoints.source)
-    T = P["pelvis"].shape[0]
+    return P
 
-    # Heading: pelvis frame from the hip line and the spine.
+
+def _to_start_frame(P: dict[str, np.ndarray], fps: float) -> dict[str, np.ndarray]:
+    """``P`` with the origin under the first pelvis position and X along the heading of the first half second
+    (the pelvis frame from the hip line and the spine)."""
+    T = P["pelvis"].shape[0]
     pelvis_R = R.frame_from_yz(P["left_hip"] - P["right_hip"], P["spine"] - P["pelvis"])
     yaw = R.yaw_of_matrix(pelvis_R)
     n0 = max(1, min(T, int(round(0.5 * fps))))
     yaw0 = float(np.arctan2(np.sin(yaw[:n0]).mean(), np.cos(yaw[:n0]).mean()))
     Rz = R.axis_rotation("Z", -yaw0)
     origin = P["pelvis"][0] * np.array([1.0, 1.0, 0.0])
-    P = {n: (p - origin) @ Rz.T for n, p in P.items()}
+    return {n: (p - origin) @ Rz.T for n, p in P.items()}
 
-    # Floor: stance heights of ankle and toe joints (robust to soles below the floor).
+
+def _to_floor(P: dict[str, np.ndarray], toe_joint_height: float
+              ) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, float]]:
+    """``P`` lowered onto the floor (z = 0 ``toe_joint_height`` below the lower toe joint's stance height: robust to
+    soles below the floor), with the toe and ankle joints' stance heights (5th percentiles) above it per side."""
     toe_stance = {s: np.percentile(P[f"{s}_toe"][:, 2], 5) for s in SIDES}
     ankle_stance = {s: np.percentile(P[f"{s}_ankle"][:, 2], 5) for s in SIDES}
-    floor = min(toe_stance.values()) - contact.toe_joint_height
+    floor = min(toe_stance.values()) - toe_joint_height
     P = {n: p - np.array([0.0, 0.0, floor]) for n, p in P.items()}
     toe_stance = {s: v - floor for s, v in toe_stance.items()}
     ankle_stance = {s: v - floor for s, v in ankle_stance.items()}
+    return P, toe_stance, ankle_stance
 
-    sole = np.zeros((T, 2, 3))
-    pitch_rel = np.zeros((T, 2))
-    contacts = np.zeros((T, 2), dtype=bool)
-    frames: dict[str, np.ndarray] = {
+
+def _trunk_frames(P: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The (T, 3, 3) pelvis, torso and trunk frames from keypoint positions."""
+    return {
         "pelvis": R.frame_from_yz(P["left_hip"] - P["right_hip"], P["spine"] - P["pelvis"]),
         # The trunk line runs from the hip midpoint to the base of the neck (the head joint without
         # a neck keypoint): the shoulder joints sit behind it, and aiming the robot's torso at them
@@ -227,31 +236,72 @@ def prepare_human(keypoints, contact: ContactParams = ContactParams(), filter_hz
             P["neck" if "neck" in P else "head"] - 0.5 * (P["left_hip"] + P["right_hip"]),
         ),
     }
-    for i, s in enumerate(SIDES):
-        a, t = P[f"{s}_ankle"], P[f"{s}_toe"]
-        v = t - a
-        foot_yaw = _robust_foot_yaw(v, R.yaw_of_matrix(frames["pelvis"]))
-        # Pitch in the foot's vertical plane, signed along its heading: it keeps growing (past
-        # 90 degrees from the horizontal) when the toe swings behind the ankle.
-        along = v[:, 0] * np.cos(foot_yaw) + v[:, 1] * np.sin(foot_yaw)
-        pitch = np.arctan2(-v[:, 2], along)
-        height = np.maximum(np.minimum(a[:, 2] - ankle_stance[s], t[:, 2] - toe_stance[s]), 0.0)
-        centre = 0.5 * (a[:, :2] + t[:, :2])
-        c = detect_contacts([a[:, 2] - ankle_stance[s], t[:, 2] - toe_stance[s]], [a[:, :2], t[:, :2]], fps, contact)
-        centre, foot_yaw = lock_feet(centre, foot_yaw, c, blend_frames=int(round(contact.blend_time * fps)))
-        centre, foot_yaw = lowpass(centre, fps, filter_hz), lowpass(foot_yaw, fps, filter_hz)
-        flat = c & (height < 0.5 * contact.max_height)
-        rest_pitch = float(np.median(pitch[flat])) if flat.any() else float(np.median(pitch))
-        pitch_rel[:, i] = pitch - rest_pitch
-        frames[f"{s}_foot"] = R.axis_rotation("Z", foot_yaw) @ R.axis_rotation("Y", pitch_rel[:, i])
-        sole[:, i, :2] = centre
-        sole[:, i, 2] = height
-        contacts[:, i] = c
 
+
+@dataclass
+class _FootTrack:
+    """One foot over the clip: sole centre and height, heading, pitch from the flat stance, contact."""
+
+    centre: np.ndarray  # (T, 2) sole centre (locked while planted, low-passed)
+    height: np.ndarray  # (T,) sole height above the floor
+    pitch: np.ndarray  # (T,) pitch relative to the flat stance pitch (rad)
+    yaw: np.ndarray  # (T,) heading (rad; locked while planted, low-passed)
+    contact: np.ndarray  # (T,) bool
+
+
+def _foot_track(a: np.ndarray, t: np.ndarray, ankle_stance: float, toe_stance: float, pelvis_yaw: np.ndarray,
+                fps: float, contact: ContactParams, filter_hz: float | None) -> _FootTrack:
+    """The foot from its ankle ``a`` and toe ``t`` joints (T, 3) and their stance heights."""
+    v = t - a
+    foot_yaw = _robust_foot_yaw(v, pelvis_yaw)
+    # Pitch in the foot's vertical plane, signed along its heading: it keeps growing (past
+    # 90 degrees from the horizontal) when the toe swings behind the ankle.
+    along = v[:, 0] * np.cos(foot_yaw) + v[:, 1] * np.sin(foot_yaw)
+    pitch = np.arctan2(-v[:, 2], along)
+    height = np.maximum(np.minimum(a[:, 2] - ankle_stance, t[:, 2] - toe_stance), 0.0)
+    centre = 0.5 * (a[:, :2] + t[:, :2])
+    c = detect_contacts([a[:, 2] - ankle_stance, t[:, 2] - toe_stance], [a[:, :2], t[:, :2]], fps, contact)
+    centre, foot_yaw = lock_feet(centre, foot_yaw, c, blend_frames=int(round(contact.blend_time * fps)))
+    centre, foot_yaw = lowpass(centre, fps, filter_hz), lowpass(foot_yaw, fps, filter_hz)
+    flat = c & (height < 0.5 * contact.max_height)
+    rest_pitch = float(np.median(pitch[flat])) if flat.any() else float(np.median(pitch))
+    return _FootTrack(centre=centre, height=height, pitch=pitch - rest_pitch, yaw=foot_yaw, contact=c)
+
+
+def _bone_lengths(P: dict[str, np.ndarray]) -> dict[str, float]:
+    """Median length of every bone of :data:`KEYPOINT_PARENT` whose two keypoints the skeleton has."""
     bone = {}
     for k, parent in KEYPOINT_PARENT.items():
         if k in P and parent in P:
             bone[k] = float(np.median(np.linalg.norm(P[k] - P[parent], axis=-1)))
+    return bone
+
+
+def prepare_human(keypoints, contact: ContactParams = ContactParams(), filter_hz: float | None = None) -> HumanMotion:
+    """Normalise keypoints (see module doc). ``keypoints`` is a :class:`motionkit.skeleton.Keypoints`.
+
+    ``filter_hz`` low-passes the keypoint trajectories first (mocap jitter becomes
+    robot joint jitter otherwise); walking and running live well below 6 Hz.
+    """
+    fps = float(keypoints.fps)
+    P = _to_start_frame(_keypoint_tracks(keypoints, filter_hz), fps)
+    P, toe_stance, ankle_stance = _to_floor(P, contact.toe_joint_height)
+    T = P["pelvis"].shape[0]
+    sole = np.zeros((T, 2, 3))
+    pitch_rel = np.zeros((T, 2))
+    contacts = np.zeros((T, 2), dtype=bool)
+    frames = _trunk_frames(P)
+    pelvis_yaw = R.yaw_of_matrix(frames["pelvis"])
+    for i, s in enumerate(SIDES):
+        foot = _foot_track(P[f"{s}_ankle"], P[f"{s}_toe"], ankle_stance[s], toe_stance[s], pelvis_yaw, fps, contact,
+                           filter_hz)
+        pitch_rel[:, i] = foot.pitch
+        frames[f"{s}_foot"] = R.axis_rotation("Z", foot.yaw) @ R.axis_rotation("Y", pitch_rel[:, i])
+        sole[:, i, :2] = foot.centre
+        sole[:, i, 2] = foot.height
+        contacts[:, i] = foot.contact
+
+    bone = _bone_lengths(P)
     leg = 0.5 * sum(bone[f"{s}_knee"] + bone[f"{s}_ankle"] for s in SIDES)
     hip_mid = 0.5 * (P["left_hip"] + P["right_hip"])
     pelvis_above_hips = float(np.median(P["pelvis"][:, 2] - hip_mid[:, 2]))
