@@ -10,6 +10,7 @@ e.g. Cassie) as hard equalities.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import mink
@@ -31,6 +32,18 @@ from motionkit.robot import RobotSpec
 # m, distance mink's collision avoidance keeps between the [ik] self_collision_pairs. Larger than the
 # validator's 5 mm limit: the refine pass's pull to the smoothed first pass eats part of it.
 COLLISION_MARGIN = 0.015
+
+
+@dataclass
+class _Pass:
+    """What one solve pass carries from frame to frame."""
+
+    rot_weight: dict[str, float]  # target -> robot.toml orientation weight
+    pos_weight: dict[str, float]  # target -> robot.toml position weight
+    nominal: np.ndarray  # the posture task's own target (nq,)
+    base_cost: np.ndarray  # the posture task's own costs (nv,)
+    knees: list[tuple[int, np.ndarray]] = field(default_factory=list)  # first pass: (qpos address, angle per frame)
+    last: dict[tuple[str, str], float] = field(default_factory=dict)  # cost last set per (target, "rot" / "pos")
 
 
 @register("mink")
@@ -103,86 +116,112 @@ class MinkSolver:
         each frame toward it with ``[ik] refine_weight``: the tasks (feet!) are met
         again while the joints stay on the smooth trajectory.
         """
-        spec, m = self.spec, self.model
-        assert spec.ik is not None
+        m = self.model
         T = targets.num_frames
-        pelvis = next(t for t in spec.ik.targets if t.keypoint == "pelvis")
-        start = reference[0] if reference is not None else initial_qpos(
-            spec, m, targets.pos[pelvis.name][0], targets.quat[pelvis.name][0])
-        conf = mink.Configuration(m, start)
+        conf = mink.Configuration(m, self._start_pose(targets, reference))
         qpos = np.empty((T, m.nq))
         dt = 1.0 / targets.fps
         self.max_dq = self.vmax * dt
-        se3 = np.empty(7)
-        weights = {t.name: t.orientation_weight for t in spec.ik.targets}
-        pweights = {t.name: t.position_weight for t in spec.ik.targets}
-        pscale = targets.position_scale
-        last: dict[tuple[str, str], float] = {}
-        nominal = spec.nominal_qpos(m)
-        base_cost = posture_costs(spec, m)
-        if reference is not None:
-            self.posture.set_cost(np.where(base_cost > 0, spec.ik.refine_weight, 0.0))
-        # First pass: knee hinges pulled to the human's flexion ([ik] knee_weight) instead of the nominal
-        # pose; the refine pass's reference carries it.
-        knees = [(m.jnt_qposadr[m.joint(j).id], np.asarray(v)) for j, v in getattr(targets, "joint_ref", {}).items()]
-        posture_target = nominal.copy()
-        if knees and reference is None:
-            cost = base_cost.copy()
-            cost[[m.jnt_dofadr[m.joint(j).id] for j in targets.joint_ref]] = spec.ik.knee_weight
-            self.posture.set_cost(cost)
-        else:
-            knees = []
+        p = self._begin_pass(targets, reference)
+        posture_target = p.nominal.copy()
         for t in range(T):
             self._frame = t
-            for name, task in self.tasks.items():
-                se3[:4] = targets.quat[name][t]
-                se3[4:] = targets.pos[name][t]
-                task.set_target(mink.SE3(wxyz_xyz=se3.copy()))
-                if name in targets.orientation_scale:
-                    # Swing feet: relax the orientation (a rigid foot cannot copy the toe break).
-                    w = weights[name] * targets.orientation_scale[name][t]
-                    if w != last.get((name, "rot")):  # setting a cost costs: only when it changes
-                        task.set_orientation_cost(w)
-                        last[(name, "rot")] = w
-                if name in pscale:
-                    # Planted feet: hold their place against the posture (reference) pull.
-                    w = pweights[name] * pscale[name][t]
-                    if w != last.get((name, "pos")):
-                        task.set_position_cost(w)
-                        last[(name, "pos")] = w
-            if knees:
-                for a, v in knees:
+            self._set_task_targets(targets, t, p)
+            if p.knees:
+                for a, v in p.knees:
                     posture_target[a] = v[t]
                 self.posture.set_target(posture_target)
-            if reference is not None:
-                conf.update(reference[t])
-                self.posture.set_target(reference[t])
-                for _ in range(spec.ik.refine_iterations):
-                    self._step(conf, dt, self.limits)
-            elif t == 0:
-                for _ in range(spec.ik.first_frame_iterations):
-                    self._step(conf, 1.0, self.limits)
-            else:
-                for it in range(max(self.iterations, spec.ik.max_iterations)):
-                    step = self._step(conf, dt, self.limits_with_vel)
-                    if it + 1 >= self.iterations and step < spec.ik.step_tolerance:
-                        break
-                # Velocity limits are per frame: clamp the frame's total joint change.
-                q = conf.q.copy()
-                if clamp_step(q, qpos[t - 1], self.hinge_q, self.max_dq):
-                    conf.update(q)
-            # The clamp above, or a QP made infeasible by the velocity limits, can leave the
+            self._solve_frame(conf, t, dt, reference, qpos)
+            # The clamp in _solve_frame, or a QP made infeasible by the velocity limits, can leave the
             # closed chains open: project back onto them (a no-op when they hold).
             if m.neq > 0 and project_equalities(m, conf.data) > 1e-6:
                 conf.update(conf.data.qpos.copy())
             qpos[t] = conf.q
             if progress is not None:
                 progress(1)
-        for name in pscale:
-            self.tasks[name].set_position_cost(pweights[name])
-        for name in targets.orientation_scale:
-            self.tasks[name].set_orientation_cost(weights[name])
-        if reference is not None or knees:
-            self.posture.set_cost(base_cost)
-            self.posture.set_target(nominal)
+        self._end_pass(targets, reference, p)
         return SolveResult(qpos=qpos, settings=self.settings())
+
+    def _start_pose(self, targets, reference: np.ndarray | None) -> np.ndarray:
+        """The first frame's starting qpos: the reference's, else the nominal pose at the pelvis target."""
+        spec = self.spec
+        assert spec.ik is not None
+        pelvis = next(t for t in spec.ik.targets if t.keypoint == "pelvis")
+        return reference[0] if reference is not None else initial_qpos(
+            spec, self.model, targets.pos[pelvis.name][0], targets.quat[pelvis.name][0])
+
+    def _begin_pass(self, targets, reference: np.ndarray | None) -> _Pass:
+        """Set the posture task's costs for this pass and return what the pass carries: in the refine pass
+        ``[ik] refine_weight`` on every posed joint (toward ``reference``); in the first pass the knee hinges
+        of ``targets.joint_ref`` pulled to the human's flexion ([ik] knee_weight instead of the nominal pose;
+        the refine pass's reference carries it)."""
+        spec, m = self.spec, self.model
+        assert spec.ik is not None
+        p = _Pass(rot_weight={t.name: t.orientation_weight for t in spec.ik.targets},
+                  pos_weight={t.name: t.position_weight for t in spec.ik.targets},
+                  nominal=spec.nominal_qpos(m), base_cost=posture_costs(spec, m))
+        if reference is not None:
+            self.posture.set_cost(np.where(p.base_cost > 0, spec.ik.refine_weight, 0.0))
+        knees = [(m.jnt_qposadr[m.joint(j).id], np.asarray(v)) for j, v in getattr(targets, "joint_ref", {}).items()]
+        if knees and reference is None:
+            cost = p.base_cost.copy()
+            cost[[m.jnt_dofadr[m.joint(j).id] for j in targets.joint_ref]] = spec.ik.knee_weight
+            self.posture.set_cost(cost)
+            p.knees = knees
+        return p
+
+    def _set_task_targets(self, targets, t: int, p: _Pass) -> None:
+        """Frame ``t``'s target poses on the frame tasks, and their cost multipliers where they changed."""
+        se3 = np.empty(7)
+        pscale = targets.position_scale
+        for name, task in self.tasks.items():
+            se3[:4] = targets.quat[name][t]
+            se3[4:] = targets.pos[name][t]
+            task.set_target(mink.SE3(wxyz_xyz=se3.copy()))
+            if name in targets.orientation_scale:
+                # Swing feet: relax the orientation (a rigid foot cannot copy the toe break).
+                w = p.rot_weight[name] * targets.orientation_scale[name][t]
+                if w != p.last.get((name, "rot")):  # setting a cost costs: only when it changes
+                    task.set_orientation_cost(w)
+                    p.last[(name, "rot")] = w
+            if name in pscale:
+                # Planted feet: hold their place against the posture (reference) pull.
+                w = p.pos_weight[name] * pscale[name][t]
+                if w != p.last.get((name, "pos")):
+                    task.set_position_cost(w)
+                    p.last[(name, "pos")] = w
+
+    def _solve_frame(self, conf: mink.Configuration, t: int, dt: float, reference: np.ndarray | None,
+                     qpos: np.ndarray) -> None:
+        """Frame ``t``'s QP steps on ``conf``: from the reference's pose in the refine pass; from scratch
+        (unit time step, no velocity limits) on the first frame; else warm-started, velocity-limited, and the
+        frame's total joint change from ``qpos[t - 1]`` clamped."""
+        ik = self.spec.ik
+        assert ik is not None
+        if reference is not None:
+            conf.update(reference[t])
+            self.posture.set_target(reference[t])
+            for _ in range(ik.refine_iterations):
+                self._step(conf, dt, self.limits)
+        elif t == 0:
+            for _ in range(ik.first_frame_iterations):
+                self._step(conf, 1.0, self.limits)
+        else:
+            for it in range(max(self.iterations, ik.max_iterations)):
+                step = self._step(conf, dt, self.limits_with_vel)
+                if it + 1 >= self.iterations and step < ik.step_tolerance:
+                    break
+            # Velocity limits are per frame: clamp the frame's total joint change.
+            q = conf.q.copy()
+            if clamp_step(q, qpos[t - 1], self.hinge_q, self.max_dq):
+                conf.update(q)
+
+    def _end_pass(self, targets, reference: np.ndarray | None, p: _Pass) -> None:
+        """Put the task costs (and the posture target) back as the constructor set them."""
+        for name in targets.position_scale:
+            self.tasks[name].set_position_cost(p.pos_weight[name])
+        for name in targets.orientation_scale:
+            self.tasks[name].set_orientation_cost(p.rot_weight[name])
+        if reference is not None or p.knees:
+            self.posture.set_cost(p.base_cost)
+            self.posture.set_target(p.nominal)
