@@ -35,6 +35,7 @@ from __future__ import annotations
 import json
 import tempfile
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -194,29 +195,54 @@ class PlacoSolver:
         self.spec = spec
         ik = spec.ik
         self.iterations = iterations or ik.iterations
-        self.pairs = [tuple(p) for p in ik.self_collision_pairs] if self_collision else []
-        bodies = {spec.model.body(i).name for i in range(spec.model.nbody)}
-        for p in self.pairs:
-            if len(p) != 2 or not set(p) <= bodies:
-                raise ConfigError(f"[ik] self_collision_pairs: {list(p)} is not a pair of bodies",
-                                  spec.directory / "robot.toml")
+        self.pairs = _collision_pairs(spec) if self_collision else []
         self.pm = PlacoModel(spec, pairs=self.pairs)
-        robot = self.pm.robot
         m = self.model = spec.ik_model
         self.data = mujoco.MjData(m)
-
-        # Velocity limits (rad/s) per URDF joint, from the MuJoCo joint it stands for.
         self.joint_names = list(self.pm.urdf.joints)
-        for j in self.joint_names:
-            robot.set_velocity_limit(j, spec.gain(spec.velocity_limit, self.pm.source[j]))
+        self._set_velocity_limits()
+        self.solver = self._make_solver(placo)
+        self._add_target_tasks()
+        groups = self._posture_groups()
+        self._add_posture_tasks(groups)
+        self._add_reference_task(groups)
+        # First-pass pull of the knee hinges to the human's flexion (Targets.joint_ref, [ik] knee_weight).
+        self.knee_task = self.solver.add_joints_task()
+        self.knee_task.set_joints({})
+        self.knee_task.configure("knee_ref", "soft", 0.0)
+        self.urdf_joint = {self.pm.source[j]: j for j in self.joint_names}
+        self.solver.add_regularization_task(ik.damping)
+        self._add_closed_chains()
+        self.collision_margin = collision_margin
+        self.collision_trigger = collision_trigger
+        self.fallbacks = 0
+        self._init_precheck(precheck)
+        joints = list(spec.hinge_joints)
+        self.hinge_q = spec.qpos_indices(joints, m)
+        self.vmax = spec.velocity_limits(joints)
 
-        solver = self.solver = placo.KinematicsSolver(robot)
+    # ------------------------------------------------------------------ construction
+    def _set_velocity_limits(self) -> None:
+        """Velocity limits (rad/s) per URDF joint, from the MuJoCo joint it stands for."""
+        for j in self.joint_names:
+            self.pm.robot.set_velocity_limit(j, self.spec.gain(self.spec.velocity_limit, self.pm.source[j]))
+
+    def _make_solver(self, placo: Any) -> Any:
+        """placo's ``KinematicsSolver`` on the robot: floating base, hard joint limits, velocity limits off
+        until ``solve`` turns them on."""
+        solver = placo.KinematicsSolver(self.pm.robot)
         solver.mask_fbase(False)
         solver.enable_joint_limits(True)
         solver.enable_velocity_limits(False)
-        solver.dt = spec.control_dt  # replaced by the clip's frame time (1 / targets.fps) in solve()
+        solver.dt = self.spec.control_dt  # replaced by the clip's frame time (1 / targets.fps) in solve()
+        return solver
 
-        # Target tasks.
+    def _add_target_tasks(self) -> None:
+        """Soft tasks per IK target, weights squared (placo weights are squared mink costs): position and
+        orientation tasks for world targets, relative ones for ``relative_to`` targets; zero weights none."""
+        ik = self.spec.ik
+        assert ik is not None
+        solver = self.solver
         by_name = {t.name: t for t in ik.targets}
         frame = self.pm.urdf.frames
         self.pos_tasks: dict[str, Any] = {}
@@ -249,35 +275,44 @@ class PlacoSolver:
                     task.configure(f"{t.name}_relrot", "soft", t.orientation_weight**2)
                     self.rel_rot[t.name] = task
 
-        # Posture (per-joint costs as mink's PostureTask; one placo task per distinct cost).
-        cost = posture_costs(spec, m)
-        nominal = self.pm.to_placo(spec.nominal_qpos(m))
+    def _posture_groups(self) -> dict[float, dict[str, float]]:
+        """``{posture cost: {URDF joint: nominal value}}`` over the joints with a positive cost
+        (mink's PostureTask costs, :func:`posture_costs`)."""
+        m, robot = self.model, self.pm.robot
+        cost = posture_costs(self.spec, m)
+        nominal = self.pm.to_placo(self.spec.nominal_qpos(m))
         groups: dict[float, dict[str, float]] = {}
         for j in self.joint_names:
             jid = m.joint(self.pm.source[j]).id
             c = float(cost[m.jnt_dofadr[jid]])
             if c > 0:
                 groups.setdefault(c, {})[j] = float(nominal[robot.get_joint_offset(j)])
+        return groups
+
+    def _add_posture_tasks(self, groups: dict[float, dict[str, float]]) -> None:
+        """One soft joints task toward the nominal pose per distinct posture cost (weight cost squared)."""
         self.posture: list[tuple[Any, str, float]] = []
         for k, (c, joints) in enumerate(sorted(groups.items())):
-            task = solver.add_joints_task()
+            task = self.solver.add_joints_task()
             task.set_joints(joints)
             task.configure(f"posture{k}", "soft", c**2)
             self.posture.append((task, f"posture{k}", c**2))
-        # Second-pass reference (see solve(reference=...)): off until used.
+
+    def _add_reference_task(self, groups: dict[float, dict[str, float]]) -> None:
+        """The second-pass reference task on the posture joints (see solve(reference=...)): off until used."""
+        robot = self.pm.robot
         self.ref_joints = [j for js in groups.values() for j in js]
         self.ref_idx = np.array([robot.get_joint_offset(j) for j in self.ref_joints], dtype=int)
-        self.ref_task = solver.add_joints_task()
+        self.ref_task = self.solver.add_joints_task()
         self.ref_task.set_joints({j: 0.0 for j in self.ref_joints})
         self.ref_task.configure("reference", "soft", 0.0)
-        # First-pass pull of the knee hinges to the human's flexion (Targets.joint_ref, [ik] knee_weight).
-        self.knee_task = solver.add_joints_task()
-        self.knee_task.set_joints({})
-        self.knee_task.configure("knee_ref", "soft", 0.0)
-        self.urdf_joint = {self.pm.source[j]: j for j in self.joint_names}
-        solver.add_regularization_task(ik.damping)
 
-        # Closed chains.
+    def _add_closed_chains(self) -> None:
+        """The model's active equalities as hard constraints: a connect equality as a relative-position task
+        between its anchor frames (x and y only for a planar loop), a joint coupling as a row pair of the
+        linearised coupling constraint (``_update_coupling``); any other kind is an error."""
+        m, robot, solver = self.model, self.pm.robot, self.solver
+        frame = self.pm.urdf.frames
         self.eq_tasks = []
         self.eq_joint: list[tuple[int, int, np.ndarray, float, float]] = []
         for k in range(m.neq):
@@ -291,16 +326,9 @@ class PlacoSolver:
                 task.configure(f"loop{k}", "hard", 1.0)
                 self.eq_tasks.append(task)
             elif kind == int(mujoco.mjtEq.mjEQ_JOINT):
-                j1, j2 = int(m.eq_obj1id[k]), int(m.eq_obj2id[k])
-                if j2 < 0:
-                    raise MotionkitError(f"robot {spec.name}: single-joint equality {k} is not supported")
-                i1 = int(robot.get_joint_offset(m.joint(j1).name))
-                i2 = int(robot.get_joint_offset(m.joint(j2).name))
-                q10 = float(m.qpos0[m.jnt_qposadr[j1]])
-                q20 = float(m.qpos0[m.jnt_qposadr[j2]])
-                self.eq_joint.append((i1, i2, m.eq_data[k, :5].copy(), q10, q20))
+                self.eq_joint.append(self._joint_coupling(k))
             else:
-                raise MotionkitError(f"robot {spec.name}: equality {k} ({mujoco.mjtEq(kind).name}) is not "
+                raise MotionkitError(f"robot {self.spec.name}: equality {k} ({mujoco.mjtEq(kind).name}) is not "
                                      "supported by the placo solver")
         self.coupling = None
         if self.eq_joint:
@@ -309,10 +337,22 @@ class PlacoSolver:
                                                                           np.zeros(2 * n))
             self.coupling.configure("joint_coupling", "hard", 1.0)
 
-        self.collision_margin = collision_margin
-        self.collision_trigger = collision_trigger
-        self.fallbacks = 0
-        # Collision pre-check (see _step): the pairs' MuJoCo collision geoms, their bounding spheres.
+    def _joint_coupling(self, k: int) -> tuple[int, int, np.ndarray, float, float]:
+        """Joint equality ``k`` as (placo index of joint 1, of joint 2, polynomial coefficients, their qpos0)."""
+        m, robot = self.model, self.pm.robot
+        j1, j2 = int(m.eq_obj1id[k]), int(m.eq_obj2id[k])
+        if j2 < 0:
+            raise MotionkitError(f"robot {self.spec.name}: single-joint equality {k} is not supported")
+        i1 = int(robot.get_joint_offset(m.joint(j1).name))
+        i2 = int(robot.get_joint_offset(m.joint(j2).name))
+        q10 = float(m.qpos0[m.jnt_qposadr[j1]])
+        q20 = float(m.qpos0[m.jnt_qposadr[j2]])
+        return i1, i2, m.eq_data[k, :5].copy(), q10, q20
+
+    def _init_precheck(self, precheck: bool) -> None:
+        """The collision pre-check's state (see _step): the pairs' MuJoCo collision geoms, their bounding
+        spheres, a scratch MjData."""
+        m = self.model
         self.precheck = precheck
         self.precheck_skipped = 0  # collision steps solved without the constraint (clear after the step)
         self.precheck_steps = 0
@@ -323,10 +363,6 @@ class PlacoSolver:
         self._cdata = mujoco.MjData(m)
         self._cq = np.zeros(m.nq)
         self._ft = np.zeros(6)
-
-        joints = list(spec.hinge_joints)
-        self.hinge_q = spec.qpos_indices(joints, m)
-        self.vmax = spec.velocity_limits(joints)
 
     # ------------------------------------------------------------------ helpers
     def settings(self) -> dict[str, Any]:
@@ -427,104 +463,177 @@ class PlacoSolver:
         the reference and the posture task pulls toward it with ``[ik]
         refine_weight`` (as the mink solver does).
         """
-        spec, m, d = self.spec, self.model, self.data
-        ik = spec.ik
-        assert ik is not None
-        robot, solver, pm = self.pm.robot, self.solver, self.pm
+        m = self.model
         T = targets.num_frames
         dt = 1.0 / targets.fps
-        solver.dt = dt
+        self.solver.dt = dt
         max_dq = self.vmax * dt
-        pelvis = next(t for t in ik.targets if t.keypoint == "pelvis")
-        q0 = reference[0].copy() if reference is not None else initial_qpos(
-            spec, m, targets.pos[pelvis.name][0], targets.quat[pelvis.name][0])
-        robot.state.q = pm.to_placo(q0)
-        robot.update_kinematics()
+        q0 = self._start_pose(targets, reference)
         qpos = np.empty((T, m.nq))
         cur = q0.copy()
         self.loop_residual = 0.0  # worst closed-chain residual placo leaves (after frame 0), before projection
+        p = self._pass_targets(targets, reference)
+        self._begin_pass(p, reference)
+        try:
+            for t in range(T):
+                self._set_task_targets(p, t)
+                if reference is not None:
+                    self._refine_frame(reference[t])
+                else:
+                    self._solve_frame(t)
+                self._settle_frame(t, cur, qpos, clamp=t > 0 and reference is None, max_dq=max_dq)
+                qpos[t] = cur
+                if progress is not None:
+                    progress(1)
+        finally:
+            self._end_pass(p, reference)
+        return SolveResult(qpos=qpos, settings=self.settings())
 
-        pos = {n: np.ascontiguousarray(targets.pos[n]) for n in targets.pos}
-        rot = {n: np.stack([_quat_mat(x) for x in targets.quat[n]]) for n in set(self.rot_tasks) | set(self.rel_rot)}
-        oscale = {n: targets.orientation_scale[n] for n in self.rot_tasks if n in targets.orientation_scale}
-        pscale = {n: targets.position_scale[n] for n in self.pos_tasks if n in targets.position_scale}
-        last: dict[str, float] = {}
-        knees = [(self.urdf_joint[j], np.asarray(v)) for j, v in getattr(targets, "joint_ref", {}).items()
-                 if j in self.urdf_joint] if reference is None else []
-        if knees:
+    def _start_pose(self, targets, reference: np.ndarray | None) -> np.ndarray:
+        """The first frame's starting qpos (the reference's, else the nominal pose at the pelvis target),
+        set as the robot's state."""
+        spec = self.spec
+        assert spec.ik is not None
+        pelvis = next(t for t in spec.ik.targets if t.keypoint == "pelvis")
+        q0 = reference[0].copy() if reference is not None else initial_qpos(
+            spec, self.model, targets.pos[pelvis.name][0], targets.quat[pelvis.name][0])
+        self.pm.robot.state.q = self.pm.to_placo(q0)
+        self.pm.robot.update_kinematics()
+        return q0
+
+    def _pass_targets(self, targets, reference: np.ndarray | None) -> _PassTargets:
+        """The targets in the tasks' terms: positions, rotation matrices, the cost scales of the tasks that
+        have them, the first pass's knee pulls by URDF joint."""
+        return _PassTargets(
+            pos={n: np.ascontiguousarray(targets.pos[n]) for n in targets.pos},
+            rot={n: np.stack([_quat_mat(x) for x in targets.quat[n]]) for n in set(self.rot_tasks) | set(self.rel_rot)},
+            oscale={n: targets.orientation_scale[n] for n in self.rot_tasks if n in targets.orientation_scale},
+            pscale={n: targets.position_scale[n] for n in self.pos_tasks if n in targets.position_scale},
+            knees=[(self.urdf_joint[j], np.asarray(v)) for j, v in getattr(targets, "joint_ref", {}).items()
+                   if j in self.urdf_joint] if reference is None else [],
+        )
+
+    def _begin_pass(self, p: _PassTargets, reference: np.ndarray | None) -> None:
+        """Weights of this pass: the knee task on for the first pass's knee pulls; in the refine pass the
+        posture tasks off and the reference task at ``[ik] refine_weight`` squared."""
+        ik = self.spec.ik
+        assert ik is not None
+        if p.knees:
             self.knee_task.configure("knee_ref", "soft", ik.knee_weight ** 2)
         if reference is not None:
             w = float(getattr(ik, "refine_weight", 1.0)) ** 2
             for task, name, _ in self.posture:
                 task.configure(name, "soft", 0.0)
             self.ref_task.configure("reference", "soft", w)
-        try:
-            for t in range(T):
-                for n, task in self.pos_tasks.items():
-                    task.target_world = pos[n][t]
-                    if n in pscale and pscale[n][t] != last.get(n):  # reconfigure only on a change
-                        task.configure(f"{n}_pos", "soft", (self.pos_weight[n] * pscale[n][t]) ** 2)
-                        last[n] = pscale[n][t]
-                for n, task in self.rot_tasks.items():
-                    task.R_world_frame = rot[n][t]
-                    if n in oscale:
-                        task.configure(f"{n}_rot", "soft", (self.rot_weight[n] * oscale[n][t]) ** 2)
-                for n, task in self.rel_pos.items():
-                    task.target = pos[n][t]
-                for n, task in self.rel_rot.items():
-                    task.R_a_b = rot[n][t]
-                if knees:
-                    self.knee_task.set_joints({j: float(v[t]) for j, v in knees})
-                if reference is not None:
-                    x = pm.to_placo(reference[t])
-                    robot.state.q = x
-                    robot.update_kinematics()
-                    self.ref_task.set_joints(dict(zip(self.ref_joints, x[self.ref_idx].tolist())))
-                    solver.enable_velocity_limits(False)
-                    for it in range(self.iterations):
-                        self._step(collide=it + 1 == self.iterations)
-                elif t == 0:
-                    solver.enable_velocity_limits(False)
-                    n = ik.first_frame_iterations
-                    for it in range(n):
-                        self._step(collide=it + 5 >= n)
-                else:
-                    solver.enable_velocity_limits(True)
-                    for it in range(max(self.iterations, ik.max_iterations)):
-                        step = self._step(collide=it + 1 >= self.iterations)
-                        if it + 1 >= self.iterations and step < ik.step_tolerance:
-                            break
-                pm.to_mujoco(robot.state.q, cur)
-                changed = False
-                if t > 0 and reference is None:
-                    # Velocity limits are per frame: clamp the frame's total joint change.
-                    changed = clamp_step(cur, qpos[t - 1], self.hinge_q, max_dq)
-                if m.neq > 0:
-                    # The clamp, or what the linearised loops leave, is projected back onto the chains.
-                    d.qpos[:] = cur
-                    before = project_equalities(m, d)
-                    if t > 0:
-                        self.loop_residual = max(self.loop_residual, before)
-                    if before > 1e-6:
-                        cur[:] = d.qpos
-                        changed = True
-                if changed:
-                    robot.state.q = pm.to_placo(cur)
-                    robot.update_kinematics()
-                qpos[t] = cur
-                if progress is not None:
-                    progress(1)
-        finally:
-            if knees:
-                self.knee_task.set_joints({})
-                self.knee_task.configure("knee_ref", "soft", 0.0)
-            for n in pscale:
-                self.pos_tasks[n].configure(f"{n}_pos", "soft", self.pos_weight[n] ** 2)
-            if reference is not None:
-                for task, name, w in self.posture:
-                    task.configure(name, "soft", w)
-                self.ref_task.configure("reference", "soft", 0.0)
-        return SolveResult(qpos=qpos, settings=self.settings())
+
+    def _set_task_targets(self, p: _PassTargets, t: int) -> None:
+        """Frame ``t``'s targets on every task, with the cost scales of the frame (a position task's only
+        where it changed)."""
+        for n, task in self.pos_tasks.items():
+            task.target_world = p.pos[n][t]
+            if n in p.pscale and p.pscale[n][t] != p.last.get(n):  # reconfigure only on a change
+                task.configure(f"{n}_pos", "soft", (self.pos_weight[n] * p.pscale[n][t]) ** 2)
+                p.last[n] = p.pscale[n][t]
+        for n, task in self.rot_tasks.items():
+            task.R_world_frame = p.rot[n][t]
+            if n in p.oscale:
+                task.configure(f"{n}_rot", "soft", (self.rot_weight[n] * p.oscale[n][t]) ** 2)
+        for n, task in self.rel_pos.items():
+            task.target = p.pos[n][t]
+        for n, task in self.rel_rot.items():
+            task.R_a_b = p.rot[n][t]
+        if p.knees:
+            self.knee_task.set_joints({j: float(v[t]) for j, v in p.knees})
+
+    def _refine_frame(self, ref: np.ndarray) -> None:
+        """A refine-pass frame: from the reference pose ``ref`` (nq,), toward it, without velocity limits; the
+        collision constraint on the last step."""
+        pm = self.pm
+        x = pm.to_placo(ref)
+        pm.robot.state.q = x
+        pm.robot.update_kinematics()
+        self.ref_task.set_joints(dict(zip(self.ref_joints, x[self.ref_idx].tolist())))
+        self.solver.enable_velocity_limits(False)
+        for it in range(self.iterations):
+            self._step(collide=it + 1 == self.iterations)
+
+    def _solve_frame(self, t: int) -> None:
+        """A first-pass frame, warm-started: frame 0 without velocity limits for ``[ik] first_frame_iterations``
+        steps (collision on the last five), later frames velocity-limited until the step is below ``[ik]
+        step_tolerance`` (collision from the ``iterations``-th step on)."""
+        ik = self.spec.ik
+        assert ik is not None
+        if t == 0:
+            self.solver.enable_velocity_limits(False)
+            n = ik.first_frame_iterations
+            for it in range(n):
+                self._step(collide=it + 5 >= n)
+        else:
+            self.solver.enable_velocity_limits(True)
+            for it in range(max(self.iterations, ik.max_iterations)):
+                step = self._step(collide=it + 1 >= self.iterations)
+                if it + 1 >= self.iterations and step < ik.step_tolerance:
+                    break
+
+    def _settle_frame(self, t: int, cur: np.ndarray, qpos: np.ndarray, *, clamp: bool, max_dq: np.ndarray) -> None:
+        """The frame's solution into ``cur`` (MuJoCo qpos): with ``clamp``, the frame's total joint change from
+        ``qpos[t - 1]`` clamped to ``max_dq``; projected back onto the closed chains (their residual before that
+        tracked in ``loop_residual`` after frame 0); the robot state updated when either changed it."""
+        m, d, pm = self.model, self.data, self.pm
+        pm.to_mujoco(pm.robot.state.q, cur)
+        changed = False
+        if clamp:
+            # Velocity limits are per frame: clamp the frame's total joint change.
+            changed = clamp_step(cur, qpos[t - 1], self.hinge_q, max_dq)
+        if m.neq > 0:
+            # The clamp, or what the linearised loops leave, is projected back onto the chains.
+            d.qpos[:] = cur
+            before = project_equalities(m, d)
+            if t > 0:
+                self.loop_residual = max(self.loop_residual, before)
+            if before > 1e-6:
+                cur[:] = d.qpos
+                changed = True
+        if changed:
+            pm.robot.state.q = pm.to_placo(cur)
+            pm.robot.update_kinematics()
+
+    def _end_pass(self, p: _PassTargets, reference: np.ndarray | None) -> None:
+        """Put the task weights back as the constructor set them (knee task off, position tasks at their
+        weights, posture on and reference off)."""
+        if p.knees:
+            self.knee_task.set_joints({})
+            self.knee_task.configure("knee_ref", "soft", 0.0)
+        for n in p.pscale:
+            self.pos_tasks[n].configure(f"{n}_pos", "soft", self.pos_weight[n] ** 2)
+        if reference is not None:
+            for task, name, w in self.posture:
+                task.configure(name, "soft", w)
+            self.ref_task.configure("reference", "soft", 0.0)
+
+
+@dataclass
+class _PassTargets:
+    """One solve pass's per-frame targets in the tasks' terms (see ``PlacoSolver._pass_targets``)."""
+
+    pos: dict[str, np.ndarray]  # target -> (T, 3) position
+    rot: dict[str, np.ndarray]  # target with an orientation task -> (T, 3, 3)
+    oscale: dict[str, np.ndarray]  # orientation task -> (T,) cost scale
+    pscale: dict[str, np.ndarray]  # position task -> (T,) cost scale
+    knees: list[tuple[str, np.ndarray]]  # first pass: (URDF knee joint, (T,) angle)
+    last: dict[str, float] = field(default_factory=dict)  # position task -> the scale it was last configured with
+
+
+def _collision_pairs(spec: RobotSpec) -> list[tuple[str, ...]]:
+    """``[ik] self_collision_pairs`` as tuples, each checked to be a pair of the model's bodies."""
+    assert spec.ik is not None
+    pairs = [tuple(p) for p in spec.ik.self_collision_pairs]
+    bodies = {spec.model.body(i).name for i in range(spec.model.nbody)}
+    for p in pairs:
+        if len(p) != 2 or not set(p) <= bodies:
+            raise ConfigError(f"[ik] self_collision_pairs: {list(p)} is not a pair of bodies",
+                              spec.directory / "robot.toml")
+    return pairs
 
 
 def _quat_mat(q: np.ndarray) -> np.ndarray:
