@@ -20,9 +20,10 @@ Conventions handled here (the rest of motionkit never sees file units or Y up):
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -332,17 +333,24 @@ def _next_nonblank(lines: list[str], j: int) -> int:
     return j
 
 
+def _header_field(lines: list[str], i: int, pattern: re.Pattern[str], label: str, placeholder: str, after: str,
+                  what: str, convert: Callable[[str], Any], path: Path) -> tuple[Any, str]:
+    """The value of the MOTION header line ``<label>: <placeholder>`` at index ``i``, converted, and as written;
+    the errors name the line it follows (``after``) and ``what`` the value is."""
+    if i >= len(lines):
+        raise BVHError(f"missing '{label}:' after {after}", path, max(len(lines), 1))
+    m = pattern.match(lines[i])
+    if m is None:
+        raise BVHError(f"expected '{label}: {placeholder}', found {lines[i].strip()!r}", path, i + 1)
+    try:
+        return convert(m.group(1)), m.group(1)
+    except ValueError:
+        raise BVHError(f"invalid {what} {m.group(1)!r} after '{label}:'", path, i + 1) from None
+
+
 def _parse_frame_count(lines: list[str], i: int, path: Path) -> int:
     """The ``Frames: N`` line at index ``i``: N, positive."""
-    if i >= len(lines):
-        raise BVHError("missing 'Frames:' after MOTION", path, max(len(lines), 1))
-    m = _FRAMES_RE.match(lines[i])
-    if m is None:
-        raise BVHError(f"expected 'Frames: N', found {lines[i].strip()!r}", path, i + 1)
-    try:
-        num_frames = int(m.group(1))
-    except ValueError:
-        raise BVHError(f"invalid frame count {m.group(1)!r} after 'Frames:'", path, i + 1) from None
+    num_frames, _ = _header_field(lines, i, _FRAMES_RE, "Frames", "N", "MOTION", "frame count", int, path)
     if num_frames <= 0:
         raise BVHError(f"frame count must be positive, found {num_frames}", path, i + 1)
     return num_frames
@@ -351,20 +359,13 @@ def _parse_frame_count(lines: list[str], i: int, path: Path) -> int:
 def _parse_frame_time(lines: list[str], i: int, num_frames: int, path: Path) -> float:
     """The ``Frame Time: SECONDS`` line at index ``i``: seconds, within :data:`FRAME_TIME_RANGE`, and
     ``num_frames`` of them within :data:`MAX_DURATION_S`."""
-    if i >= len(lines):
-        raise BVHError("missing 'Frame Time:' after 'Frames:'", path, max(len(lines), 1))
-    m = _FRAME_TIME_RE.match(lines[i])
-    if m is None:
-        raise BVHError(f"expected 'Frame Time: SECONDS', found {lines[i].strip()!r}", path, i + 1)
-    try:
-        frame_time = float(m.group(1))
-    except ValueError:
-        raise BVHError(f"invalid frame time {m.group(1)!r} after 'Frame Time:'", path, i + 1) from None
+    frame_time, text = _header_field(lines, i, _FRAME_TIME_RE, "Frame Time", "SECONDS", "'Frames:'", "frame time",
+                                     float, path)
     if not np.isfinite(frame_time) or frame_time <= 0:
-        raise BVHError(f"frame time must be positive and finite, found {m.group(1)}", path, i + 1)
+        raise BVHError(f"frame time must be positive and finite, found {text}", path, i + 1)
     lo, hi = FRAME_TIME_RANGE
     if not lo <= frame_time <= hi:
-        raise BVHError(f"implausible frame time {m.group(1)} s ({1 / frame_time:.3g} Hz); expected {lo:g} to {hi:g} s "
+        raise BVHError(f"implausible frame time {text} s ({1 / frame_time:.3g} Hz); expected {lo:g} to {hi:g} s "
                        f"({1 / hi:g} Hz to {1 / lo:g} Hz)", path, i + 1)
     if num_frames * frame_time > MAX_DURATION_S:
         raise BVHError(f"implausible duration {num_frames} frames x {frame_time:g} s = {num_frames * frame_time:.0f} s "
