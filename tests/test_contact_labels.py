@@ -112,9 +112,9 @@ def test_walk_planted_frames_are_labelled(sfu_short_clips, robot):
 
 
 def test_pivot_correction_stops_the_heel_off_slide(monkeypatch):
-    """BHL on the SFU walk: without the second pass's pivot correction the planted foot turns about its
-    locked sole centre at heel-off and its toe edge slides (skating p95 on the human's contact 0.143 m/s,
-    failing); with it the foot rolls over the toe edge and the clip passes."""
+    """BHL on the SFU walk: without the second pass's pivot correction (and the re-plant pass) the planted
+    foot turns about its locked sole centre at heel-off and its toe edge slides (skating p95 on the human's
+    contact 0.143 m/s, failing); with it the foot rolls over the toe edge and the clip passes."""
     from motionkit.paths import raw_mocap_dir
     from motionkit.quality import evaluate_clip
     from motionkit.retarget import pipeline
@@ -127,6 +127,106 @@ def test_pivot_correction_stops_the_heel_off_slide(monkeypatch):
     assert rep.skating_contact == "source_contact" and rep.checks["skating"], rep.reasons
     assert max(rep.skating_p95.values()) < 0.09
     monkeypatch.setattr(pipeline, "_pivot_correction", lambda spec, targets, qpos: targets)
+    monkeypatch.setattr(pipeline, "_replant", lambda spec, planted, second: None)  # which would plant it too
     before, _ = pipeline.retarget_clip(sfu, spec, skill="walk")
     rep0 = evaluate_clip(before, spec)
     assert not rep0.checks["skating"] and max(rep0.skating_p95.values()) > 0.12
+
+
+def _turned(q: np.ndarray, ra: int, point: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
+    """``q`` with the whole robot (free root) turned by ``angle`` about the world line through ``point``."""
+    from motionkit import rotations as R
+
+    k = axis / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    rot = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+    out = q.copy()
+    out[ra:ra + 3] = point + rot @ (q[ra:ra + 3] - point)
+    out[ra + 3:ra + 7] = R.quat_mul(np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * k]), q[ra + 3:ra + 7])
+    return out
+
+
+def test_replant_turns_a_landing_foot_about_its_floor_edge():
+    """A constructed 4-frame run contact: the left foot lands on its heel (toe up 6 deg, then 3, then
+    flat) with its heading still 3.5 deg short of the planted heading on the first contact frame
+    (0.5 deg on the second), turning about its sole centre, which the target holds: its heel edge on
+    the floor slides sideways at 0.13 m/s, over the skating threshold, and the pivot correction (which
+    holds the edge on the floor against pitch only) leaves it so. The re-plant moves the centre target
+    so that, under the same foot orientations, the edge on the floor stands still; a foot that does
+    not slide is not re-planted."""
+    import mujoco
+
+    from motionkit.retarget import pipeline
+    from motionkit.retarget.targets import Targets
+    from motionkit.robot import RobotSpec
+
+    spec = RobotSpec.load("bhl")
+    m = spec.ik_model
+    d = mujoco.MjData(m)
+    ra = m.jnt_qposadr[m.body(spec.root_body).jntadr[0]]
+    q0 = spec.nominal_qpos(m)
+    foot = next(t for t in spec.ik.targets if t.keypoint == "left_foot")
+    site = m.site(foot.site).id
+    d.qpos[:] = q0
+    mujoco.mj_kinematics(m, d)
+    centre = d.site_xpos[site].copy()
+    T, fps = 10, 30.0
+    contact = np.zeros((T, 2), dtype=bool)
+    contact[3:7, 0] = True
+    yaw_lag = np.radians([8.0, 8.0, 6.0, 3.5, 0.5, 0, 0, 0, 0, 0])  # heading short of the planted one
+    toe_up = np.radians([10.0, 10.0, 8.0, 6.0, 3.0, 0, 0, 0, 0, 0])
+    qpos = np.stack([_turned(_turned(q0, ra, centre, np.array([0.0, 1.0, 0.0]), -p), ra, centre,
+                             np.array([0.0, 0.0, 1.0]), -y) for y, p in zip(yaw_lag, toe_up)])
+    targets = Targets(fps=fps, names=[t.name for t in spec.ik.targets],
+                      pos={foot.name: np.tile(centre, (T, 1))}, quat={foot.name: np.tile([1.0, 0, 0, 0], (T, 1))},
+                      contact=contact, scale=1.0, height_ratio=1.0, sole_height={foot.name: np.zeros(T)})
+
+    def floor_speed(tg: Targets) -> np.ndarray:
+        """Floor-point speed over the contact of the left foot, with the orientations of ``qpos``
+        placed at the targets' centre (horizontally; each frame's lowest sole point on the floor)."""
+        f = spec.feet["left"]
+        b = m.body(f.body).id
+        pts = np.empty((T, len(f.points), 3))
+        for t in range(T):
+            d.qpos[:] = qpos[t]
+            mujoco.mj_kinematics(m, d)
+            world = d.xpos[b] + f.points @ d.xmat[b].reshape(3, 3).T
+            pts[t] = world - d.site_xpos[site] + tg.pos[foot.name][t]
+        pts[..., 2] -= pts[..., 2].min(axis=1, keepdims=True)  # each frame's lowest point on the floor
+        v, on = floor_point_speed(pts, fps, spec.contact_height)
+        both = contact[:-1, 0] & contact[1:, 0]
+        assert on[both].all()
+        return v[both]
+
+    assert floor_speed(targets).max() > 1.2 * V  # held at the centre: the heel edge slides
+    assert floor_speed(pipeline._pivot_correction(spec, targets, qpos)).max() > 1.2 * V
+    replanted = pipeline._replant(spec, targets, qpos)
+    assert replanted is not None
+    assert floor_speed(replanted).max() < 0.05 * V
+    # before touchdown the targets are the pivot correction's
+    assert np.array_equal(replanted.pos[foot.name][:3], pipeline._pivot_correction(spec, targets, qpos).pos[foot.name][:3])
+    # flat and still, nothing slides: no re-plant
+    assert pipeline._replant(spec, targets, np.stack([q0] * T)) is None
+
+
+def test_replant_plants_the_landing_foot_of_a_short_run_contact(monkeypatch):
+    """Cassie on the Bandai normal run (4-5-frame contacts): without the re-plant pass the landing foot
+    finishes turning to its planted heading over the first contact interval, about its centre, and the
+    heel edge on the floor slides (skating p95 0.126 m/s, failing); re-planted, the clip passes."""
+    from motionkit.paths import raw_mocap_dir
+    from motionkit.quality import evaluate_clip
+    from motionkit.retarget import pipeline
+    from motionkit.robot import RobotSpec
+
+    bvh = raw_mocap_dir() / "bandai" / "dataset-2_run_normal_001.bvh"
+    spec = RobotSpec.load("cassie")
+    clip, _ = pipeline.retarget_clip(bvh, spec, skill="run")
+    rep = evaluate_clip(clip, spec)
+    assert rep.skating_contact == "source_contact" and rep.passed, rep.reasons
+    assert max(rep.skating_p95.values()) < 0.09
+    assert clip.solver_settings.get("replanted") is True
+    monkeypatch.setattr(pipeline, "_replant", lambda spec, planted, second: None)
+    before, _ = pipeline.retarget_clip(bvh, spec, skill="run")
+    rep0 = evaluate_clip(before, spec)
+    assert "replanted" not in before.solver_settings
+    assert not rep0.checks["skating"] and max(rep0.skating_p95.values()) > 0.11

@@ -285,6 +285,22 @@ def _stance_weight(contact: np.ndarray, blend: int) -> np.ndarray:
     return u * u * (3.0 - 2.0 * u)
 
 
+def _sole_offsets(spec: RobotSpec, feet) -> dict[str, np.ndarray]:
+    """Foot target name -> its foot's sole points ``(P, 3)`` in the target's site frame, for ``feet``
+    ``[(IKTarget, side index), ...]`` (sites are world-aligned at the nominal pose)."""
+    m = spec.ik_model
+    dn = mujoco.MjData(m)
+    dn.qpos[:] = spec.nominal_qpos(m)
+    mujoco.mj_kinematics(m, dn)
+    local = {}
+    for tg, i in feet:
+        f = spec.feet["left" if i == 0 else "right"]
+        b, st = m.body(f.body).id, m.site(tg.site).id
+        world = dn.xpos[b] + f.points @ dn.xmat[b].reshape(3, 3).T
+        local[tg.name] = (world - dn.site_xpos[st]) @ dn.site_xmat[st].reshape(3, 3)
+    return local
+
+
 def _pivot_correction(spec: RobotSpec, targets: Targets, qpos: np.ndarray) -> Targets:
     """Planted-foot targets moved so that the foot pivots about the sole edge on the floor.
 
@@ -307,16 +323,7 @@ def _pivot_correction(spec: RobotSpec, targets: Targets, qpos: np.ndarray) -> Ta
             if tg.name in targets.sole_height]
     if not feet:
         return targets
-    # sole points in each foot target's site frame (sites are world-aligned at the nominal pose)
-    dn = mujoco.MjData(m)
-    dn.qpos[:] = spec.nominal_qpos(m)
-    mujoco.mj_kinematics(m, dn)
-    local = {}
-    for tg, i in feet:
-        f = spec.feet["left" if i == 0 else "right"]
-        b, st = m.body(f.body).id, m.site(tg.site).id
-        world = dn.xpos[b] + f.points @ dn.xmat[b].reshape(3, 3).T
-        local[tg.name] = (world - dn.site_xpos[st]) @ dn.site_xmat[st].reshape(3, 3)
+    local = _sole_offsets(spec, feet)
     mats = {tg.name: np.empty((T, 3, 3)) for tg, _ in feet}
     for t in range(T):
         d.qpos[:] = qpos[t]
@@ -351,10 +358,125 @@ def _pivot_correction(spec: RobotSpec, targets: Targets, qpos: np.ndarray) -> Ta
     return dataclasses.replace(targets, pos=pos)
 
 
+@dataclass
+class _FeetPass:
+    """A solved pass's feet, as finish_clip will have them: each foot's sole points ``(T, P, 3)`` in the
+    world after the ground offset, and each foot target's site orientation ``(T, 3, 3)``."""
+
+    soles: list[np.ndarray]
+    mats: dict[str, np.ndarray]
+
+
+def _feet_pass(spec: RobotSpec, targets: Targets, qpos: np.ndarray, feet) -> _FeetPass:
+    """The sole points (lifted by post.ground_offsets on ``targets.contact``) and foot-site orientations of
+    ``qpos``, for ``feet`` ``[(IKTarget, side index), ...]``."""
+    m = spec.ik_model
+    d = mujoco.MjData(m)
+    T = qpos.shape[0]
+    soles = [np.empty((T, len(spec.feet[s].points), 3)) for s in ("left", "right")]
+    mats = {tg.name: np.empty((T, 3, 3)) for tg, _ in feet}
+    for t in range(T):
+        d.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(m, d)
+        for i, pts in enumerate(sole_points(spec, m, d)):
+            soles[i][t] = pts
+        for tg, _ in feet:
+            mats[tg.name][t] = d.site_xmat[m.site(tg.site).id].reshape(3, 3)
+    off = post.ground_offsets(np.stack([p[..., 2].min(axis=-1) for p in soles], axis=-1), targets.contact)
+    for p in soles:
+        p[..., 2] += off[:, None]
+    return _FeetPass(soles=soles, mats=mats)
+
+
+def _feet_slide(spec: RobotSpec, targets: Targets, feet: _FeetPass) -> bool:
+    """Whether a foot slides over the human's contact as the skating check measures it: over an interval where
+    the human has the foot down at both ends and the robot sole is on the floor, the floor points
+    (post.floor_point_speed) move faster than validate's skating threshold (quality.toml [skating] max_p95)."""
+    from motionkit.quality import Thresholds  # here, not at the top: motionkit.quality is the heavier import
+
+    limit = Thresholds.default().skating_max_p95
+    both = targets.contact[:-1] & targets.contact[1:]
+    for i, p in enumerate(feet.soles):
+        speed, on = post.floor_point_speed(p, targets.fps, spec.contact_height)
+        if (speed[both[:, i] & on] > limit).any():
+            return True
+    return False
+
+
+def _floor_hold(spec: RobotSpec, targets: Targets, centre: np.ndarray, soles: np.ndarray, mats: np.ndarray,
+                local: np.ndarray, side: int) -> np.ndarray:
+    """(T, 2) horizontal offset of one foot's centre target ``centre`` (T, 3) that keeps its sole points on the
+    floor where they were on the frame before, under the foot orientations ``mats`` (T, 3, 3) (site frame;
+    ``local``: the sole points in it; ``soles``: the points in the world, lifted). Per interval t-1 -> t of the
+    human's contact, the points are those floor_point_speed measures (on the floor at both ends, else the one
+    lowest over the interval; none when the foot is not on the floor at both ends: the offset carries). Zero
+    before touchdown, blended out over the foot lock's blend after lift-off."""
+    from motionkit.retarget.targets import ContactParams
+
+    T = len(centre)
+    z = soles[..., 2]
+    low = z <= spec.contact_height
+    contact = targets.contact[:, side]
+    extra = np.zeros((T, 2))
+    for t in range(1, T):
+        if not (contact[t - 1] and contact[t]):
+            continue
+        pts = low[t - 1] & low[t]
+        if not pts.any():
+            if not (low[t - 1].any() and low[t].any()):
+                extra[t] = extra[t - 1]
+                continue
+            pts[np.argmin(np.maximum(z[t - 1], z[t]))] = True
+        r = local[pts].mean(axis=0)
+        extra[t] = extra[t - 1] + (centre[t - 1, :2] - centre[t, :2]) + ((mats[t - 1] - mats[t]) @ r)[:2]
+    shift = np.where(contact[:, None], extra, 0.0)
+    blend = int(round(ContactParams().blend_time * targets.fps))
+    for e in np.flatnonzero(contact[:-1] & ~contact[1:]) + 1:
+        for j in range(min(blend, T - e)):
+            if contact[e + j]:
+                break
+            u = 1.0 - (j + 1) / (blend + 1)
+            shift[e + j] = u * u * (3.0 - 2.0 * u) * extra[e - 1]
+    return shift
+
+
+def _replant(spec: RobotSpec, planted: Targets, second: np.ndarray) -> Targets | None:
+    """The second pass's foot targets again for a clip whose feet slide in its second pass ``second`` over the
+    human's contact (:func:`_feet_slide`, after the ground offset finish_clip applies); None when none does.
+
+    Why they slide: the second pass starts every frame from the low-passed first pass. On a run the human's
+    landing foot turns 10-25 degrees in its last 0.1 s of swing; the first pass's foot, whose orientation weight
+    is low in swing, makes most of that turn in its last swing frame, and the low-pass spreads the turn into
+    the contact: on the shipped runs the second pass's landing foot still lagged its planted heading by 2-3.5
+    degrees on the first contact frame and finished turning over the next interval about its centre, which the
+    position target holds, so its heel edge on the floor slid sideways at 0.12-0.16 m/s. (The pivot correction
+    holds the edge on the floor against pitch, from the first pass's feet; it leaves the heading alone.)
+
+    Here the pivot correction is taken from the feet the second pass reached, and over each contact the centre
+    target also moves so that, under the second pass's foot orientations, the sole points on the floor stay
+    where they were the frame before (:func:`_floor_hold`): the foot turns about the edge on the floor. Solved
+    again from the same reference, the feet reach nearly the same orientations, so the edge stays put."""
+    feet = [(tg, 0 if tg.keypoint.startswith("left") else 1) for tg in spec.ik.targets
+            if tg.name in planted.sole_height]
+    reached = _feet_pass(spec, planted, second, feet)
+    if not feet or not _feet_slide(spec, planted, reached):
+        return None
+    targets = _pivot_correction(spec, planted, second)
+    local = _sole_offsets(spec, feet)
+    pos = dict(targets.pos)
+    for tg, i in feet:
+        p = pos[tg.name].copy()
+        p[:, :2] += _floor_hold(spec, targets, p, reached.soles[i], reached.mats[tg.name], local[tg.name], i)
+        pos[tg.name] = p
+    return dataclasses.replace(targets, pos=pos)
+
+
 def refine(spec: RobotSpec, backend, targets: Targets, first: SolveResult) -> SolveResult:
     """Second pass of the two-pass smoothing ([ik] smooth_hz, refine_weight): low-pass the
     first pass's joints and re-solve from them. Backends without a ``reference`` solve
-    keep their first pass."""
+    keep their first pass. A clip whose feet then slide over the human's contact is solved once
+    more from the same reference with its planted feet re-planted (:func:`_replant`); its settings
+    record ``replanted``."""
     import inspect
 
     hz = spec.ik.smooth_hz if spec.ik is not None else 0.0
@@ -375,11 +497,17 @@ def refine(spec: RobotSpec, backend, targets: Targets, first: SolveResult) -> So
         targets = dataclasses.replace(targets, orientation_scale={
             n: np.clip(lowpass(np.asarray(v, dtype=float), targets.fps, whz), np.min(v), np.max(v))
             for n, v in targets.orientation_scale.items()})
+    planted = targets
     if targets.sole_height:
-        targets = _swing_height_correction(spec, targets, first.qpos)
-        targets = _pivot_correction(spec, targets, first.qpos)
+        planted = _swing_height_correction(spec, targets, first.qpos)
+        targets = _pivot_correction(spec, planted, first.qpos)
     second = backend.solve(targets, reference=ref)
+    replant = _replant(spec, planted, second.qpos) if targets.sole_height else None
+    if replant is not None:
+        second = backend.solve(replant, reference=ref)
     second.settings = {**first.settings, **second.settings, "passes": 2}
+    if replant is not None:
+        second.settings["replanted"] = True
     return second
 
 
