@@ -316,3 +316,26 @@ def test_update_without_gradient_clipping() -> None:
     ppo = _filled_ppo(PPOConfig(num_steps_per_env=8, num_learning_epochs=1, num_mini_batches=2, max_grad_norm=None))
     stats = ppo.update()
     assert math.isfinite(stats["grad_norm"]) and stats["grad_norm"] > 0
+
+
+def test_max_noise_std_bounds_the_exploration_noise():
+    """policy.max_noise_std: the std used is min(exp(log_std), bound); no gradient reaches log_std above it."""
+    import math
+
+    from trainer.algorithms.networks import ActorCritic, ActorCriticConfig
+
+    obs = torch.randn(5, 3)
+    free = ActorCritic(3, 4, 2, ActorCriticConfig(actor_hidden=(8,), critic_hidden=(8,), init_noise_std=0.3))
+    capped = ActorCritic(3, 4, 2, ActorCriticConfig(actor_hidden=(8,), critic_hidden=(8,), init_noise_std=0.3,
+                                                    max_noise_std=0.1))
+    assert torch.allclose(free.std, torch.full((2,), 0.3))
+    assert torch.allclose(capped.std, torch.full((2,), 0.1))
+    assert torch.allclose(capped.distribution(obs).stddev, torch.full((5, 2), 0.1))
+    capped.distribution(obs).log_prob(torch.zeros(5, 2)).sum().backward()
+    assert capped.log_std.grad is not None and torch.all(capped.log_std.grad == 0)
+    # below the bound the parameter is used as it is, and learns
+    low = ActorCritic(3, 4, 2, ActorCriticConfig(actor_hidden=(8,), critic_hidden=(8,), init_noise_std=0.05,
+                                                 max_noise_std=0.1))
+    assert torch.allclose(low.std, torch.full((2,), 0.05))
+    low.distribution(obs).log_prob(torch.ones(5, 2)).sum().backward()
+    assert torch.all(low.log_std.grad != 0) and math.isclose(float(low.log_std[0].exp()), 0.05, rel_tol=1e-6)

@@ -321,6 +321,8 @@ def _validate_numbers(cfg: TrainConfig) -> None:
     need(all(h >= 1 for h in (*cfg.policy.actor_hidden, *cfg.policy.critic_hidden, *a.hidden)),
          "hidden layer sizes (policy.actor_hidden, policy.critic_hidden, amp.hidden) must be >= 1")
     positive("policy.init_noise_std", cfg.policy.init_noise_std)
+    need(math.isfinite(cfg.policy.max_noise_std) and cfg.policy.max_noise_std >= 0,
+         f"policy.max_noise_std must be a finite number >= 0 (0: no bound), not {cfg.policy.max_noise_std!r}")
     need(t.disc_updates >= 0 and t.torch_threads >= 1 and t.keep_checkpoints >= 1 and t.log_every >= 1,
          "train.disc_updates >= 0, train.torch_threads, train.keep_checkpoints and train.log_every >= 1 needed")
     need(t.max_wall_s >= 0, "train.max_wall_s must be >= 0 (0 = no limit)")

@@ -78,6 +78,10 @@ class ActorCriticConfig:
         obs_clip: clip of the normalised observations.
         actor_output_gain: orthogonal-init gain of the action-mean layer; a small
             value starts the policy near the zero action (the nominal pose).
+        max_noise_std: upper bound of the action standard deviation (0: none). The
+            learnable parameter is clamped where it is used, so above the bound it
+            gets no gradient and the policy explores with exactly the bound (for a
+            fine-tune with less noise than the checkpoint learned).
     """
 
     actor_hidden: tuple[int, ...] = PAPER_HIDDEN
@@ -87,6 +91,7 @@ class ActorCriticConfig:
     normalize_obs: bool = True
     obs_clip: float = 10.0
     actor_output_gain: float = 0.01
+    max_noise_std: float = 0.0
 
 
 def _orthogonal_init(net: nn.Sequential, output_gain: float) -> None:
@@ -127,13 +132,18 @@ class ActorCritic(nn.Module):
 
     @property
     def std(self) -> torch.Tensor:
-        """Current action standard deviation, shape ``(action_dim,)``."""
-        return self.log_std.exp()
+        """Current action standard deviation, shape ``(action_dim,)`` (at most ``max_noise_std`` when set)."""
+        return self._log_std().exp()
+
+    def _log_std(self) -> torch.Tensor:
+        if self.cfg.max_noise_std > 0:
+            return self.log_std.clamp(max=math.log(self.cfg.max_noise_std))
+        return self.log_std
 
     def distribution(self, obs: torch.Tensor) -> Normal:
         """The action distribution (independent per action dimension)."""
         mean = self.actor(self.obs_normalizer(obs))
-        return Normal(mean, self.log_std.exp().expand_as(mean))
+        return Normal(mean, self._log_std().exp().expand_as(mean))
 
     def value(self, value_obs: torch.Tensor) -> torch.Tensor:
         """V(o^V), shape ``(B,)``."""
