@@ -152,8 +152,8 @@ def test_replant_turns_a_landing_foot_about_its_floor_edge():
     (0.5 deg on the second), turning about its sole centre, which the target holds: its heel edge on
     the floor slides sideways at 0.13 m/s, over the skating threshold, and the pivot correction (which
     holds the edge on the floor against pitch only) leaves it so. The re-plant moves the centre target
-    so that, under the same foot orientations, the edge on the floor stands still; a foot that does
-    not slide is not re-planted."""
+    of the landing frames so that, under the same foot orientations, the edge on the floor stands still
+    where the foot stands for the rest of the contact; a foot that does not slide is not re-planted."""
     import mujoco
 
     from motionkit.retarget import pipeline
@@ -203,8 +203,9 @@ def test_replant_turns_a_landing_foot_about_its_floor_edge():
     replanted = pipeline._replant(spec, targets, qpos)
     assert replanted is not None
     assert floor_speed(replanted).max() < 0.05 * V
-    # before touchdown the targets are the pivot correction's
-    assert np.array_equal(replanted.pos[foot.name][:3], pipeline._pivot_correction(spec, targets, qpos).pos[foot.name][:3])
+    # the foot stays where it stands for most of the contact: the landing frames move to it
+    moved = np.linalg.norm(replanted.pos[foot.name][:, :2] - pipeline._pivot_correction(spec, targets, qpos).pos[foot.name][:, :2], axis=1)
+    assert moved[3] > 4e-3 and moved[5:].max() < 1e-3
     # flat and still, nothing slides: no re-plant
     assert pipeline._replant(spec, targets, np.stack([q0] * T)) is None
 

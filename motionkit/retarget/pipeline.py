@@ -406,37 +406,42 @@ def _feet_slide(spec: RobotSpec, targets: Targets, feet: _FeetPass) -> bool:
 def _floor_hold(spec: RobotSpec, targets: Targets, centre: np.ndarray, soles: np.ndarray, mats: np.ndarray,
                 local: np.ndarray, side: int) -> np.ndarray:
     """(T, 2) horizontal offset of one foot's centre target ``centre`` (T, 3) that keeps its sole points on the
-    floor where they were on the frame before, under the foot orientations ``mats`` (T, 3, 3) (site frame;
-    ``local``: the sole points in it; ``soles``: the points in the world, lifted). Per interval t-1 -> t of the
-    human's contact, the points are those floor_point_speed measures (on the floor at both ends, else the one
-    lowest over the interval; none when the foot is not on the floor at both ends: the offset carries). Zero
-    before touchdown, blended out over the foot lock's blend after lift-off."""
-    from motionkit.retarget.targets import ContactParams
+    floor still from frame to frame over each of the human's contacts, under the foot orientations ``mats``
+    (T, 3, 3) (site frame; ``local``: the sole points in it; ``soles``: the points in the world, lifted). Per
+    interval t-1 -> t the points are those floor_point_speed measures (on the floor at both ends, else the one
+    lowest over the interval; none when the foot is not on the floor at both ends: the offset carries). Within
+    a contact that fixes the offset up to a constant: the median over the contact's frames is taken out, so the
+    foot stays where it stands for most of the contact and the frames that disagree (a landing foot still
+    turning or still arriving) move to it. Blended in before touchdown and out after lift-off over the foot
+    lock's blend."""
+    from motionkit.retarget.targets import ContactParams, _runs
 
     T = len(centre)
     z = soles[..., 2]
     low = z <= spec.contact_height
     contact = targets.contact[:, side]
-    extra = np.zeros((T, 2))
-    for t in range(1, T):
-        if not (contact[t - 1] and contact[t]):
-            continue
-        pts = low[t - 1] & low[t]
-        if not pts.any():
-            if not (low[t - 1].any() and low[t].any()):
-                extra[t] = extra[t - 1]
-                continue
-            pts[np.argmin(np.maximum(z[t - 1], z[t]))] = True
-        r = local[pts].mean(axis=0)
-        extra[t] = extra[t - 1] + (centre[t - 1, :2] - centre[t, :2]) + ((mats[t - 1] - mats[t]) @ r)[:2]
-    shift = np.where(contact[:, None], extra, 0.0)
+    shift = np.zeros((T, 2))
     blend = int(round(ContactParams().blend_time * targets.fps))
-    for e in np.flatnonzero(contact[:-1] & ~contact[1:]) + 1:
-        for j in range(min(blend, T - e)):
-            if contact[e + j]:
-                break
-            u = 1.0 - (j + 1) / (blend + 1)
-            shift[e + j] = u * u * (3.0 - 2.0 * u) * extra[e - 1]
+    for s, e in _runs(contact):
+        rel = np.zeros((e - s, 2))
+        for t in range(s + 1, e):
+            pts = low[t - 1] & low[t]
+            if not pts.any():
+                if not (low[t - 1].any() and low[t].any()):
+                    rel[t - s] = rel[t - s - 1]
+                    continue
+                pts[np.argmin(np.maximum(z[t - 1], z[t]))] = True
+            r = local[pts].mean(axis=0)
+            rel[t - s] = rel[t - s - 1] + (centre[t - 1, :2] - centre[t, :2]) + ((mats[t - 1] - mats[t]) @ r)[:2]
+        rel -= np.median(rel, axis=0)
+        shift[s:e] = rel
+        for j in range(1, blend + 1):
+            u = 1.0 - j / (blend + 1)
+            w = u * u * (3.0 - 2.0 * u)
+            if s - j >= 0 and not contact[s - j]:
+                shift[s - j] += w * rel[0]
+            if e - 1 + j < T and not contact[e - 1 + j]:
+                shift[e - 1 + j] += w * rel[-1]
     return shift
 
 
@@ -445,10 +450,10 @@ def _replant(spec: RobotSpec, planted: Targets, second: np.ndarray) -> Targets |
     human's contact (:func:`_feet_slide`, after the ground offset finish_clip applies); None when none does.
 
     Why they slide: the second pass starts every frame from the low-passed first pass. On a run the human's
-    landing foot turns 10-25 degrees in its last 0.1 s of swing; the first pass's foot, whose orientation weight
-    is low in swing, makes most of that turn in its last swing frame, and the low-pass spreads the turn into
-    the contact: on the shipped runs the second pass's landing foot still lagged its planted heading by 2-3.5
-    degrees on the first contact frame and finished turning over the next interval about its centre, which the
+    landing foot turns 5-22 degrees (median 10) in its last 0.1 s of swing; the first pass's foot, whose
+    orientation weight is low in swing, makes most of that turn in its last swing frame, and the low-pass
+    spreads the turn into the contact: on the shipped runs the second pass's landing foot still lagged its
+    planted heading by 2.6-3.7 degrees on the first contact frame and finished turning over the next interval about its centre, which the
     position target holds, so its heel edge on the floor slid sideways at 0.12-0.16 m/s. (The pivot correction
     holds the edge on the floor against pitch, from the first pass's feet; it leaves the heading alone.)
 
