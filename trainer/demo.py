@@ -61,9 +61,8 @@ def main() -> None:
            ["view", *clips, *sum((["--bvh", "auto"] for _ in clips), []), "--save", str(reports / "demo.rrd")])
 
     specs = sorted(str(p) for p in (PROJECT_ROOT / "datasets").glob("*.toml"))
-    # 57 of the 60 shipped clips pass the default quality gate (README: three runs fail skating at
-    # touchdown); a clip that fails is left out of its dataset (and a skill left with no clip stops
-    # the demo here).
+    # All 60 shipped clips pass the default quality gate (README; 57 before the re-plant pass); a clip
+    # that fails is left out of its dataset (and a skill left with no clip stops the demo here).
     _stage("4. pack the shipped dataset specs (clips that fail validation are excluded)",
            ["pack", *specs, "--force"])
     from motionkit.pack import DatasetSpec
