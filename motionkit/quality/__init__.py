@@ -18,7 +18,7 @@ files), ``plots`` (the feet and joints figures).
 """
 
 from motionkit.quality.checks import compared, jerk_spikes  # noqa: F401
-from motionkit.quality.context import FLOOR_GEOM, SIDES, check_compatible, model_joints  # noqa: F401
+from motionkit.quality.context import FLOOR_GEOM, SIDES, check_compatible, model_joints, self_collision_depths  # noqa: F401
 from motionkit.quality.evaluate import evaluate_clip, find_clips, is_clip_file, validate_clips  # noqa: F401
 from motionkit.quality.gait import GaitStats, gait_statistics, lifted_contact, runs  # noqa: F401
 from motionkit.quality.plots import plot_report  # noqa: F401

@@ -87,6 +87,24 @@ def _self_contacts(ctx: _Context, d: mujoco.MjData) -> list[tuple[tuple[int, int
     return out
 
 
+def self_collision_depths(spec: RobotSpec, qpos: np.ndarray, ignore_nominal: bool = True) -> dict[tuple[str, str], float]:
+    """Deepest penetration (m, > 0) per body pair (names, sorted) over a (T, nq) trajectory of ``spec.ik_model``,
+    counted as the self_collision check counts contacts: pairs on the same weld or on a parent and its child are
+    left out, and with ``ignore_nominal`` the pairs already touching at the nominal pose."""
+    ctx = _context(spec)
+    m = ctx.model
+    d = mujoco.MjData(m)
+    worst: dict[tuple[int, int], float] = {}
+    for q in np.asarray(qpos):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        for pair, dist in _self_contacts(ctx, d):
+            if dist < 0 and not (ignore_nominal and pair in ctx.nominal):
+                worst[pair] = max(worst.get(pair, 0.0), -dist)
+    return {tuple(sorted((m.body(a).name, m.body(b).name))): v for (a, b), v in worst.items()}
+
+
 def check_compatible(clip: RobotClip, spec: RobotSpec, path: str | Path | None = None) -> None:
     """Raise :class:`SchemaError` unless ``clip`` was made for this robot model."""
     m = spec.ik_model

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import mink
+import mujoco
 import numpy as np
 
 from motionkit.retarget.solver_common import (
@@ -32,6 +33,51 @@ from motionkit.robot import RobotSpec
 # m, distance mink's collision avoidance keeps between the [ik] self_collision_pairs. Larger than the
 # validator's 5 mm limit: the refine pass's pull to the smoothed first pass eats part of it.
 COLLISION_MARGIN = 0.015
+# m, pairs closer than this are constrained; a pair farther apart at the start of a step is not held back at
+# all. Above what two legs close in one 30 Hz step on the runs (up to 71 mm, Digit's thigh and shin, measured
+# without the limit's hold; the 0.03 m used before left such pairs free until they touched).
+COLLISION_DETECTION = 0.1
+# share of the gap beyond the margin a pair may close in one QP step (and of the depth inside the margin it
+# must open again)
+COLLISION_GAIN = 0.85
+
+
+class StepCollisionLimit(mink.CollisionAvoidanceLimit):
+    """mink's collision avoidance limit, with its bound in the units of the QP's variable.
+
+    mink solves for the step ``dq`` (``G dq <= h``; its velocity and configuration limits bound ``dq``), but
+    its collision limit (mink 1.3) bounds the approach of a pair in one step by ``gain * (d - margin) / dt``:
+    at 30 Hz that lets a pair close 25 times the gap it has left (on the held-out runs the legs came 37-52 mm
+    closer in one step from 20-26 mm apart, the QP's solution within that bound). Here a pair at distance ``d`` (m, negative when penetrating) may close at
+    most ``gain * (d - margin)`` in a step, and a pair inside the margin must open by ``gain * (margin - d)``
+    (``repel``; mink only stops it from closing further, so a pose that starts inside the margin, as the
+    refine pass's smoothed reference can, stays there). With ``repel`` off the bound inside the margin is
+    0, as mink's."""
+
+    repel = True
+
+    def compute_qp_inequalities(self, configuration, dt):
+        from mink.limits.collision_avoidance_limit import compute_contact_normal_jacobian
+        from mink.limits.limit import Constraint
+
+        m, data = self.model, configuration.data
+        h = np.full(self.max_num_contacts, np.inf)
+        G = np.zeros((self.max_num_contacts, m.nv))
+        dmax, dmin = self.collision_detection_distance, self.minimum_distance_from_collisions
+        if self.broadphase and self.max_num_contacts >= self.broadphase_min_pairs:
+            rows = self._broadphase_survivors(data)  # mink's own pre-filter: drops pairs farther than dmax only
+        else:
+            rows = range(self.max_num_contacts)
+        for k in rows:
+            g1, g2 = self.geom_id_pairs[k]
+            d = mujoco.mj_geomDistance(m, data, g1, g2, dmax, self._fromto)
+            if abs(d - dmax) < 1e-12:
+                continue
+            row = compute_contact_normal_jacobian(m, data, g1, g2, self._fromto, self._normal, self._jac1, self._jac2)
+            gap = d - dmin
+            h[k] = self.gain * gap if gap > 0 or self.repel else 0.0
+            G[k] = (-1.0 if d >= 0 else 1.0) * row  # approach of the pair per unit of dq
+        return Constraint(G=G, h=h)
 
 
 @dataclass
@@ -51,7 +97,7 @@ class MinkSolver:
     name = "mink"
 
     def __init__(self, spec: RobotSpec, qp_solver: str = "daqp", iterations: int | None = None,
-                 self_collision: bool = False):
+                 self_collision: bool = False, collision_pairs: tuple = ()):
         if spec.ik is None:
             raise ValueError(f"robot {spec.name} has no [ik] section")
         self.spec = spec
@@ -77,11 +123,15 @@ class MinkSolver:
         # Collision avoidance on [ik] self_collision_pairs is optional here: it halves the speed.
         # The pipeline turns it on for a clip whose first solution collides (collision repair);
         # placo enforces it on every clip.
+        # ``collision_pairs``: body pairs avoided besides [ik] self_collision_pairs (the collision repair adds
+        # the pairs it found interpenetrating).
         self.self_collision = self_collision
-        pairs = collision_geom_pairs(m, spec.ik.self_collision_pairs) if self_collision else []
+        self.collision_pairs = sorted({tuple(sorted(p)) for p in (*spec.ik.self_collision_pairs, *collision_pairs)})
+        pairs = collision_geom_pairs(m, self.collision_pairs) if self_collision else []
         if pairs:
-            self.limits.append(mink.CollisionAvoidanceLimit(
-                m, pairs, minimum_distance_from_collisions=COLLISION_MARGIN, collision_detection_distance=0.03))
+            self.limits.append(StepCollisionLimit(
+                m, pairs, gain=COLLISION_GAIN, minimum_distance_from_collisions=COLLISION_MARGIN,
+                collision_detection_distance=COLLISION_DETECTION))
         joints = list(spec.hinge_joints)
         self.vmax = spec.velocity_limits(joints)
         self.hinge_q = spec.qpos_indices(joints, m)
@@ -91,16 +141,34 @@ class MinkSolver:
     def settings(self) -> dict[str, Any]:
         ik = self.spec.ik
         assert ik is not None
-        return {**common_settings("mink", ik, self.iterations), "qp_solver": self.qp_solver,
-                "self_collision": self.self_collision}
+        out = {**common_settings("mink", ik, self.iterations), "qp_solver": self.qp_solver,
+               "self_collision": self.self_collision}
+        if self.self_collision:
+            out["self_collision_pairs"] = [list(p) for p in self.collision_pairs]
+        return out
 
     def _step(self, conf: mink.Configuration, dt: float, limits: list) -> float:
         """One QP step; returns the largest joint change (rad)."""
         assert self.spec.ik is not None
         tasks = [*self.tasks.values(), self.posture]
+        repel = [lim for lim in limits if isinstance(lim, StepCollisionLimit)]
         try:
-            v = mink.solve_ik(conf, tasks, dt, self.qp_solver, damping=self.spec.ik.damping,
-                              limits=limits, constraints=self.constraints)
+            try:
+                v = mink.solve_ik(conf, tasks, dt, self.qp_solver, damping=self.spec.ik.damping,
+                                  limits=limits, constraints=self.constraints)
+            except Exception:
+                if not repel:
+                    raise
+                # Opening a pair inside the margin can conflict with the joint and velocity limits: then only
+                # keep it from closing further (mink's bound) for this step.
+                for lim in repel:
+                    lim.repel = False
+                try:
+                    v = mink.solve_ik(conf, tasks, dt, self.qp_solver, damping=self.spec.ik.damping,
+                                      limits=limits, constraints=self.constraints)
+                finally:
+                    for lim in repel:
+                        lim.repel = True
         except Exception as e:  # mink.NoSolutionFound and QP back-end failures: name the frame, not "internal error"
             raise MotionkitError(f"frame {self._frame}: the IK solver ({self.qp_solver}) found no solution "
                                  f"({type(e).__name__}); the targets of this frame are out of the robot's reach "

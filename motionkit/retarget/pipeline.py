@@ -519,6 +519,8 @@ def refine(spec: RobotSpec, backend, targets: Targets, first: SolveResult) -> So
 # m: a clip whose [ik] self_collision_pairs penetrate deeper than this after the first solve is
 # solved again with collision avoidance (see retarget_clip)
 COLLISION_REPAIR_DEPTH = 0.001
+# at most this many collision-repair solves a clip (_collision_repair)
+COLLISION_REPAIR_ROUNDS = 3
 
 
 # Per-process caches (a batch retargets many clips for the same robot): the robot's measured
@@ -553,6 +555,32 @@ def _can_repair(backend, options: dict) -> bool:
         not options.get("self_collision", False)
 
 
+def _collision_repair(spec: RobotSpec, solver: str, options: dict, targets: Targets, result: SolveResult) -> SolveResult:
+    """Collision repair: a clip whose bodies interpenetrate deeper than COLLISION_REPAIR_DEPTH, on a pair of
+    [ik] self_collision_pairs or on any pair the self_collision check counts (motionkit.quality
+    .self_collision_depths: not adjacent, not touching at the nominal pose), is solved again with the solver's
+    collision avoidance on the listed pairs and on every counted pair found interpenetrating (about half the
+    speed, paid by these clips only); up to COLLISION_REPAIR_ROUNDS times while a solve leaves a pair it did not
+    avoid interpenetrating. The settings record ``collision_repair``."""
+    from motionkit.quality import self_collision_depths
+
+    listed = {tuple(sorted(p)) for p in spec.ik.self_collision_pairs}
+    avoid: set[tuple[str, str]] = set()
+    repaired = False
+    for _ in range(COLLISION_REPAIR_ROUNDS):
+        hits = {p for p, v in self_collision_depths(spec, result.qpos).items() if v > COLLISION_REPAIR_DEPTH}
+        new = hits - listed - avoid
+        if not new and (repaired or (not hits and pair_collision_depth(spec, result.qpos) <= COLLISION_REPAIR_DEPTH)):
+            break
+        avoid |= new
+        backend = _solver(solver, spec, {**options, "self_collision": True, "collision_pairs": tuple(sorted(avoid))})
+        result = refine(spec, backend, targets, backend.solve(targets))
+        repaired = True
+    if repaired:
+        result.settings["collision_repair"] = True
+    return result
+
+
 def retarget_clip(
     bvh: str | Path,
     spec: RobotSpec,
@@ -581,12 +609,8 @@ def retarget_clip(
     t0 = time.perf_counter()
     result = backend.solve(targets, progress=progress)
     result = refine(spec, backend, targets, result)
-    if _can_repair(backend, options) and pair_collision_depth(spec, result.qpos) > COLLISION_REPAIR_DEPTH:
-        # Collision repair: the clip's bodies of [ik] self_collision_pairs interpenetrate, so solve
-        # it again with the solver's collision avoidance (about half the speed, paid by these clips only).
-        backend = _solver(solver, spec, {**options, "self_collision": True})
-        result = refine(spec, backend, targets, backend.solve(targets))
-        result.settings["collision_repair"] = True
+    if _can_repair(backend, options):
+        result = _collision_repair(spec, solver, options, targets, result)
     clip, pen, cres = finish_clip(
         spec, result.qpos, targets, clip_name=clip_name or bvh.stem, solver_settings=result.settings,
         source=bvh, skeleton=skel_name, skill=skill,
