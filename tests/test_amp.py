@@ -53,6 +53,24 @@ def test_task_and_total_reward_exact_values() -> None:
     torch.testing.assert_close(RewardTable(cfg, 1.0).step(info)[1]["task"], torch.tensor([1.0, 0.0, 0.0, 0.0, 0.4]))
 
 
+
+def test_air_time_term_and_its_start_iteration():
+    """+w sum_feet (t_air - target) at touchdowns, per skill target; 0 before reward.air_time.start_iteration."""
+    info = {"velocity_error": torch.zeros(3), "feet_contact": torch.ones(3, dtype=torch.bool),
+            "power": torch.zeros(3), "regularization": {}, "skill": torch.tensor([0, 1, 1]),
+            "air_time_at_touchdown": torch.tensor([[0.2, 0.0], [0.0, 0.0], [0.6, 0.3]])}
+    cfg = RewardConfig()
+    cfg.air_time.weight, cfg.air_time.start_iteration = 2.0, 100
+    table = RewardTable(cfg, 1.0, air_time_target=torch.tensor([0.5, 0.4]))
+    expected = torch.tensor([2 * (0.2 - 0.5), 0.0, 2 * ((0.6 - 0.4) + (0.3 - 0.4))])
+    table.iteration = 99
+    r_off, parts_off = table.step(info)
+    torch.testing.assert_close(parts_off["air_time"], torch.zeros(3))
+    table.iteration = 100
+    r_on, parts_on = table.step(info)
+    torch.testing.assert_close(parts_on["air_time"], expected)
+    torch.testing.assert_close(r_on - r_off, expected)
+
 # --------------------------------------------------------------------------- gradient penalty and regularisers
 
 

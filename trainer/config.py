@@ -329,3 +329,4 @@ def _validate_numbers(cfg: TrainConfig) -> None:
     need(cfg.env.episode_length_s > 0 and math.isfinite(cfg.env.episode_length_s),
          "env.episode_length_s must be a finite number > 0")
     positive("env.action_scale", cfg.env.action_scale)
+    need(cfg.reward.air_time.start_iteration >= 0, "reward.air_time.start_iteration must be >= 0")

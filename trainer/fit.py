@@ -288,6 +288,7 @@ class Trainer:
     def train_iteration(self) -> IterationStats:
         cfg, t_cfg = self.cfg, self.cfg.train
         t0 = time.perf_counter()
+        self.reward.iteration = self.iteration
         extra = self.rollout()
         t_roll = time.perf_counter() - t0
         T, N = cfg.ppo.num_steps_per_env, self.env.num_envs

@@ -36,6 +36,7 @@ class RewardTable:
 
     def __init__(self, cfg: RewardConfig, robot_weight: float, air_time_target: torch.Tensor | None = None):
         self.cfg = cfg
+        self.iteration = 0  # the training iteration (the trainer sets it): terms with a start_iteration wait for it
         self.robot_weight = float(robot_weight)
         self.air_time_target = air_time_target
         if cfg.air_time.weight and air_time_target is None:
@@ -92,7 +93,7 @@ class RewardTable:
 
     def _air_time(self, info: dict[str, Any], like: torch.Tensor) -> torch.Tensor:
         w = self.cfg.air_time.weight
-        if not w:
+        if not w or self.iteration < self.cfg.air_time.start_iteration:
             return torch.zeros_like(like)
         target = self.air_time_target[info["skill"]].unsqueeze(-1)
         return w * air_time_excess(info["air_time_at_touchdown"], target)

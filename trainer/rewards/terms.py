@@ -47,10 +47,14 @@ class TaskTerm:
 
 @dataclass
 class AirTimeTerm:
-    """``weight * sum_feet (t_air - target)`` at touchdowns; ``target`` 0: each skill's mean reference swing (s)."""
+    """``weight * sum_feet (t_air - target)`` at touchdowns; ``target`` 0: each skill's mean reference swing (s).
+
+    ``start_iteration``: the term is 0 before this training iteration (a curriculum: switched on once the
+    policy steps; a run resumed or started with ``--init`` past it has it on from its first iteration)."""
 
     weight: float = 0.0
     target: float = 0.0
+    start_iteration: int = 0
 
 
 @dataclass
