@@ -8,7 +8,8 @@ AMP, EC and MT are three reward tables of this one section (``trainer/configs/pa
     [reward.alive]  weight = 0.5        # a constant per step (EC)
     [reward.energy] weight = 0.2        # -w P / (m g) (EC)
     [reward.air_time] weight = 1, target = 0   # + w sum_feet (t_air - target) at touchdowns; target 0: the
-                                               # skill's mean reference swing duration (dataset foot contacts)
+                                               # skill's mean reference swing duration (dataset foot contacts);
+                                               # start_iteration = N: off before training iteration N
     [reward.regularization.action_rate] weight = 0.2, scale = 0.05   # + w exp(-rho e), SPEC 4 (G1 sim-to-real)
     [reward.tracking.q_lower]          weight = 0.25, scale = 5     # MT (needs env.reference_tracking)
 
