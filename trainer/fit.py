@@ -440,8 +440,8 @@ class Trainer:
         """Start this run from another run's checkpoint (``trainer fit --init``, a fine-tune).
 
         Taken over: the networks with their normalisers, the optimisers and the learning rate, the replay buffer
-        when the file has one (``resume.pt``), the iteration count and the wall time, so that the curves and a
-        run's total budget (``train.iterations``, ``train.max_wall_s``) continue from it. Not taken over: the
+        when the file has one (``resume.pt``), the iteration count and the wall time, so that the curves and
+        ``train.iterations`` (a total) continue from it (``train.max_wall_s`` limits each process). Not taken over: the
         configuration (this run's own: reward terms and weights may differ from the checkpoint's, network sizes
         may not), the simulations and the random generators (new episodes from this run's seed).
         """
