@@ -131,6 +131,10 @@ class IKSettings:
     step_tolerance: float = 0.01  # rad (max |dq| of a step) below which a frame counts as converged
     first_frame_iterations: int = 60
     swing_orientation_factor: float = 0.05  # foot orientation weight multiplier while the foot is in the air
+    # ... while the swing foot's target is within the leg's reach (default: swing_orientation_factor); the
+    # factor falls to swing_orientation_factor where the target is moved out to the reach (a runner's heel
+    # kicked up behind, targets.REACH_BLEND)
+    swing_orientation_factor_in_reach: float | None = None
     # foot position weight multiplier while the foot is in contact: planted feet hold their place
     # against the posture pull (the refine pass's smoothed reference above all)
     stance_position_factor: float = 5.0

@@ -45,6 +45,9 @@ SIDES = ("left", "right")
 # m: swing-foot targets stay this much beyond the leg's shortest reach (a leg at its joint limit
 # is where the IK converges slowest)
 REACH_MARGIN = 0.03
+# m: a swing foot's orientation weight falls from [ik] swing_orientation_factor_in_reach to
+# swing_orientation_factor as its target is moved out to the leg's reach, over this much of the move
+REACH_BLEND = 0.01
 
 
 @dataclass(frozen=True)
@@ -567,6 +570,7 @@ class _Sources:
     pos: dict[str, np.ndarray] = field(default_factory=dict)  # (T, 3)
     rot: dict[str, np.ndarray] = field(default_factory=dict)  # (T, 4) wxyz
     sole: dict[str, np.ndarray] = field(default_factory=dict)  # (T,) foot targets' lowest-point height
+    fold: dict[str, np.ndarray] = field(default_factory=dict)  # (T,) m, how far _fold_to_reach moved foot targets
 
 
 def _fold_to_reach(p: np.ndarray, h: HumanMotion, t: IKTarget, spec: RobotSpec, geom: RobotGeometry, side: int,
@@ -586,6 +590,7 @@ def _fold_to_reach(p: np.ndarray, h: HumanMotion, t: IKTarget, spec: RobotSpec, 
         folded = lim + w * np.logaddexp(0.0, (dist - lim) / w)
         swing = ~h.contact[:, side]
         p[swing] = hip[swing] + v[swing] * (folded / dist.clip(1e-9))[swing, None]
+        src.fold[t.name] = np.where(swing, folded - dist, 0.0)
 
 
 def _step_width_shift(p: np.ndarray, h: HumanMotion, t: IKTarget, geom: RobotGeometry, s: float,
@@ -669,15 +674,22 @@ def _relative_target(h: HumanMotion, t: IKTarget, spec: RobotSpec, geom: RobotGe
     return p, frame
 
 
-def _weight_scales(spec: RobotSpec, contact: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+def _weight_scales(spec: RobotSpec, contact: np.ndarray,
+                   fold: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Per-frame weight multipliers of the foot targets: (orientation, position), the swing foot's
-    orientation and the stance foot's position scaled by robot.toml [ik]."""
+    orientation and the stance foot's position scaled by robot.toml [ik]. In swing the orientation
+    factor is ``swing_orientation_factor_in_reach`` (default ``swing_orientation_factor``) while the
+    target lies within the leg's reach, falling to ``swing_orientation_factor`` as ``fold`` (T,) (m,
+    how far the target was moved out to the reach) grows over REACH_BLEND."""
     assert spec.ik is not None
+    lo = spec.ik.swing_orientation_factor
+    hi = lo if spec.ik.swing_orientation_factor_in_reach is None else spec.ik.swing_orientation_factor_in_reach
     oscale, pscale = {}, {}
     for t in spec.ik.targets:
         if t.keypoint in ("left_foot", "right_foot"):
             c = contact[:, SIDES.index(t.keypoint.split("_")[0])]
-            oscale[t.name] = np.where(c, 1.0, spec.ik.swing_orientation_factor)
+            moved = fold.get(t.name, np.zeros(len(c)))
+            oscale[t.name] = np.where(c, 1.0, lo + (hi - lo) * np.exp(-moved / REACH_BLEND))
             pscale[t.name] = np.where(c, spec.ik.stance_position_factor, 1.0)
     return oscale, pscale
 
@@ -713,7 +725,8 @@ def build_targets(h: HumanMotion, spec: RobotSpec, geom: RobotGeometry, fps: flo
         if n not in quat:
             quat[n] = np.tile([1.0, 0.0, 0.0, 0.0], (T, 1))
     contact = resample_linear(h.contact.astype(float), h.fps, fps) > 0.5
-    oscale, pscale = _weight_scales(spec, contact)
+    fold = {n: resample_linear(v, h.fps, fps) for n, v in src.fold.items()}
+    oscale, pscale = _weight_scales(spec, contact, fold)
     sole = {n: resample_linear(np.maximum(v, 0.0), h.fps, fps) for n, v in src.sole.items()}
     joint_ref = {j: resample_linear(v, h.fps, fps) for j, v in knee_references(h, spec).items()}
     return Targets(fps=fps, names=list(by_name), pos=pos, quat=quat, contact=contact, scale=s, height_ratio=ratio,
