@@ -341,3 +341,18 @@ def test_init_starts_a_new_run_from_a_checkpoint(data, capsys):
                  "--out", str(data / "init_bad")]) == 2
     err = capsys.readouterr().err.strip()
     assert "do not fit this config" in err and len(err.splitlines()) == 1
+
+
+def test_ship_from_a_checkpoint_of_the_run(data, tmp_path):
+    """trainer ship RUN/checkpoints/ckpt_N.pt finds the run's config.toml and log.jsonl (curves)."""
+    from trainer.export.ship import ship
+
+    ds = str(data / "bhl.h5")
+    run = tmp_path / "run"
+    assert main(["fit", ds, "--robot", "bhl", *TINY, "--iterations", "2", "--set", "train.checkpoint_every=1",
+                 "--out", str(run)]) == 0
+    ck = sorted((run / "checkpoints").glob("ckpt_*.pt"))[0]
+    out = ship(ck, tmp_path / "shipped", episodes=1, rollout_steps=10)
+    assert (out / "config.toml").read_text() == (run / "config.toml").read_text()
+    assert (out / "curves.png").stat().st_size > 0 and (out / "eval" / "eval.md").is_file()
+    assert checkpoint.load(out / "latest.pt")["iteration"] == checkpoint.load(ck)["iteration"]

@@ -81,7 +81,7 @@ def ship(run: str | Path, out: str | Path, *, dataset: str | Path | None = None,
     with atomic_output(out / "dataset.json", force=True) as tmp:
         tmp.write_text(json.dumps(meta, indent=1) + "\n")
     atomic_torch_save(policy_only(ck, ds_dst.name), out / "latest.pt")
-    run_dir = src.parent if src.name == "latest.pt" else src.parent
+    run_dir = src.parent.parent if src.parent.name == "checkpoints" else src.parent  # RUN/checkpoints/ckpt_N.pt
     cfg_src = run_dir / "config.toml"
     if cfg_src.is_file():
         with atomic_output(out / "config.toml", force=True) as tmp:
