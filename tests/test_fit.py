@@ -249,21 +249,29 @@ def test_configs_of_earlier_versions_still_load():
 
 
 def test_shipped_checkpoint_config_loads_as_its_reward_table():
-    """models/bhl (written before [reward]) stores the old keys in latest.pt and config.toml; both read as the
-    same table, and a config written today reads back unchanged."""
+    """A checkpoint written before [reward] (the models/bhl of session 4, its config kept in tests/data as the
+    checkpoint stored it and as its config.toml) reads as the same table; so does today's models/bhl; a config
+    written today reads back unchanged."""
     import tomllib
 
     from motionkit.paths import PROJECT_ROOT
 
-    ck = checkpoint.load(PROJECT_ROOT / "models" / "bhl" / "latest.pt")
-    assert "w_style" in ck["config"]["train"] and "reward" not in ck["config"]  # really the old format
-    a = TrainConfig.from_dict(ck["config"], "checkpoint")
-    b = TrainConfig.from_dict(tomllib.loads((PROJECT_ROOT / "models" / "bhl" / "config.toml").read_text()))
+    data_dir = PROJECT_ROOT / "tests" / "data"
+    old_ck = json.loads((data_dir / "legacy_bhl_checkpoint_config.json").read_text())
+    assert "w_style" in old_ck["train"] and "reward" not in old_ck  # really the old format
+    a = TrainConfig.from_dict(old_ck, "checkpoint")
+    b = TrainConfig.from_dict(tomllib.loads((data_dir / "legacy_bhl_config.toml").read_text()))
     assert a.to_dict() == b.to_dict()
-    old = ck["config"]["train"]
+    old = old_ck["train"]
     assert a.reward.method == "amp" and a.reward.style.weight == old["w_style"] == 2.0
     assert a.reward.task.weight == old.get("w_task", 1.0) == 1.0
     assert TrainConfig.from_dict(tomllib.loads(a.to_toml())).to_dict() == a.to_dict()
+    # the shipped model: its checkpoint's config and its config.toml are one table
+    ck = checkpoint.load(PROJECT_ROOT / "models" / "bhl" / "latest.pt")
+    c = TrainConfig.from_dict(ck["config"], "checkpoint")
+    d = TrainConfig.from_dict(tomllib.loads((PROJECT_ROOT / "models" / "bhl" / "config.toml").read_text()))
+    assert c.to_dict() == d.to_dict() and c.reward.method == "amp"
+    assert TrainConfig.from_dict(tomllib.loads(c.to_toml())).to_dict() == c.to_dict()
 
 
 def test_bf16_rollout_stores_float32_log_probs(data):
