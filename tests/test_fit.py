@@ -351,6 +351,38 @@ def test_init_starts_a_new_run_from_a_checkpoint(data, capsys):
     assert "do not fit this config" in err and len(err.splitlines()) == 1
 
 
+def test_init_with_a_fresh_discriminator_takes_another_window(data, tmp_path, capsys):
+    """--init --fresh-discriminator: the policy side from the checkpoint, a new discriminator for a dataset with
+    another AMP window; without the flag that dataset is refused in one line naming the flag."""
+    ds3 = str(data / "bhl.h5")
+    ds5 = tmp_path / "bhl_h5.h5"
+    synthetic_dataset("bhl", ds5, features=("joint_pos", "joint_vel", "feet_pos_local", "feet_vel_local"), history=5)
+    src = tmp_path / "src"
+    assert main(["fit", ds3, "--robot", "bhl", *TINY, "--iterations", "2", "--out", str(src)]) == 0
+    capsys.readouterr()
+    assert main(["fit", str(ds5), "--robot", "bhl", *TINY, "--init", str(src), "--iterations", "3",
+                 "--out", str(tmp_path / "refused")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--fresh-discriminator" in err and len(err.splitlines()) == 1
+    assert main(["fit", ds3, "--robot", "bhl", *TINY, "--fresh-discriminator", "--iterations", "3",
+                 "--out", str(tmp_path / "no_init")]) == 2  # the flag needs --init
+    ck, _ = params(src)
+    tr = Trainer(tiny_config(), ds5, "bhl", None)
+    before = {k: v.clone() for k, v in tr.amp.discriminator.state_dict().items()}
+    tr.init_from(ck, fresh_discriminator=True)
+    assert tr.iteration == 2
+    for k, v in tr.ppo.actor_critic.state_dict().items():
+        assert torch.equal(v, ck["ppo"]["actor_critic"][k]), k
+    for k, v in tr.amp.discriminator.state_dict().items():  # untouched: this run's own new network
+        assert torch.equal(v, before[k]), k
+    assert tr.amp.replay_buffer.size == 0
+    ft = tmp_path / "ft"
+    assert main(["fit", str(ds5), "--robot", "bhl", *TINY, "--init", str(src), "--fresh-discriminator",
+                 "--iterations", "4", "--out", str(ft)]) == 0
+    assert json.loads((ft / "init.json").read_text())["fresh_discriminator"] is True
+    assert checkpoint.load(ft)["iteration"] == 4
+
+
 def test_ship_from_a_checkpoint_of_the_run(data, tmp_path):
     """trainer ship RUN/checkpoints/ckpt_N.pt finds the run's config.toml and log.jsonl (curves)."""
     from trainer.export.ship import ship

@@ -100,6 +100,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         console.print(f"robot [cyan]{args.robot}[/] (recorded in the dataset; --robot to check it against another)")
     out = Path(args.out) if args.out else Path("runs") / f"{dataset.stem}_{args.robot}"
     ck = None
+    if getattr(args, "fresh_discriminator", False) and args.init is None:
+        raise MotionkitError("--fresh-discriminator goes with --init (which discriminator would it replace?)")
     if args.resume:
         if args.config is not None:
             raise MotionkitError("--resume continues with the run's stored config; drop --config "
@@ -181,11 +183,11 @@ def _fit(args: argparse.Namespace, cfg: TrainConfig, ck: dict | None, dataset: P
                       parallel=parallel)
     if init is not None:
         try:
-            trainer.init_from(init)
+            trainer.init_from(init, fresh_discriminator=getattr(args, "fresh_discriminator", False))
         except MotionkitError as e:
             raise MotionkitError(str(e.args[0]) if e.args else str(e), args.init) from None
         if parallel.is_main:
-            _write_init_record(out, Path(args.init), trainer.iteration)
+            _write_init_record(out, Path(args.init), trainer.iteration, getattr(args, "fresh_discriminator", False))
         console.print(f"starting from {args.init} (iteration {trainer.iteration}, {trainer.wall_s / 60:.1f} min); "
                       f"config: this run's")
     if ck is not None:
@@ -234,8 +236,9 @@ def _fit(args: argparse.Namespace, cfg: TrainConfig, ck: dict | None, dataset: P
     return 0
 
 
-def _write_init_record(out: Path, source: Path, iteration: int) -> None:
-    """RUN/init.json: which checkpoint a ``--init`` run started from (path, sha256, iteration)."""
+def _write_init_record(out: Path, source: Path, iteration: int, fresh_discriminator: bool = False) -> None:
+    """RUN/init.json: which checkpoint a ``--init`` run started from (path, sha256, iteration, and whether its
+    discriminator was left behind)."""
     import hashlib
     import json
 
@@ -245,7 +248,8 @@ def _write_init_record(out: Path, source: Path, iteration: int) -> None:
     digest = hashlib.sha256(src.read_bytes()).hexdigest()
     out.mkdir(parents=True, exist_ok=True)
     with atomic_output(out / "init.json", force=True) as tmp:
-        tmp.write_text(json.dumps({"checkpoint": str(src), "sha256": digest, "iteration": iteration}, indent=1) + "\n")
+        tmp.write_text(json.dumps({"checkpoint": str(src), "sha256": digest, "iteration": iteration,
+                                   "fresh_discriminator": fresh_discriminator}, indent=1) + "\n")
 
 
 def cmd_rollout(args: argparse.Namespace) -> int:
@@ -314,6 +318,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start a new run from another run's checkpoint (a fine-tune): its networks, normalisers, "
                         "optimisers, learning rate, iteration count and wall time; this run's config (reward "
                         "terms may differ, network sizes not); recorded in RUN/init.json")
+    f.add_argument("--fresh-discriminator", action="store_true",
+                   help="with --init: take over the policy and value networks only; a new discriminator, "
+                        "normaliser and replay buffer (e.g. a dataset with another AMP window)")
     f.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint "
                                                           "(RUN/resume.pt)")
     f.add_argument("--force", action="store_true", help="start over in an --out that has checkpoints")

@@ -436,7 +436,7 @@ class Trainer:
         self.episode_lengths.extend(ck["episode_lengths"])
         self.episode_returns.extend(ck["episode_returns"])
 
-    def init_from(self, ck: dict[str, Any]) -> None:
+    def init_from(self, ck: dict[str, Any], fresh_discriminator: bool = False) -> None:
         """Start this run from another run's checkpoint (``trainer fit --init``, a fine-tune).
 
         Taken over: the networks with their normalisers, the optimisers and the learning rate, the replay buffer
@@ -444,16 +444,21 @@ class Trainer:
         ``train.iterations`` (a total) continue from it (``train.max_wall_s`` limits each process). Not taken over: the
         configuration (this run's own: reward terms and weights may differ from the checkpoint's, network sizes
         may not), the simulations and the random generators (new episodes from this run's seed).
+        ``fresh_discriminator`` (``--fresh-discriminator``): take over the policy and value side only; the
+        discriminator, its input normaliser, optimiser and replay buffer start new, so the dataset may have
+        another AMP window (``history``) or feature layout than the checkpoint's.
         """
         try:
-            self._load_shared(ck)
+            self._load_shared(ck, discriminator=not fresh_discriminator)
         except RuntimeError as e:  # load_state_dict: other layer sizes
             first = str(e).strip().splitlines()[0] if str(e).strip() else e.__class__.__name__
-            raise MotionkitError(f"checkpoint networks do not fit this config ({first})") from None
+            hint = "" if fresh_discriminator else "; another dataset window or layout: --fresh-discriminator"
+            raise MotionkitError(f"checkpoint networks do not fit this config ({first}{hint})") from None
 
-    def _load_shared(self, ck: dict[str, Any]) -> None:
+    def _load_shared(self, ck: dict[str, Any], discriminator: bool = True) -> None:
         """Checks a checkpoint against this run and loads what every rank shares: iteration, wall time, networks
-        with normalisers, optimisers, learning rate and (when present) the replay buffer."""
+        with normalisers, optimisers, learning rate and (when present) the replay buffer; the discriminator
+        side (its networks, normaliser, optimiser and the replay buffer) only with ``discriminator``."""
         if ck.get("format") != "trainer.checkpoint":
             raise MotionkitError("not a trainer checkpoint")
         if ck["robot"] != self.robot.name:
@@ -464,6 +469,8 @@ class Trainer:
         self.iteration = int(ck["iteration"])
         self.wall_s = float(ck["wall_s"])
         self.ppo.load_state_dict(ck["ppo"])
+        if not discriminator:
+            return
         self.amp.load_state_dict(ck["amp"])
         rb, r = self.amp.replay_buffer, ck.get("replay")
         if r is not None:  # None in the policy-sized files (checkpoints/, latest.pt); resume.pt has it
