@@ -166,6 +166,40 @@ class AmpDataset:
         names = self.layout.column_names
         return [names[i] for i in np.flatnonzero(self.noise_columns)]
 
+    def with_history(self, history: int) -> AmpDataset:
+        """The same dataset with AMP windows of ``history`` steps, rebuilt from the stored feature rows by the
+        packer's rule (one window per frame t >= ``history`` of each clip, oldest step first, the skill
+        one-hot last): what ``motionkit pack`` writes from the same clips with that ``history``, without
+        retargeting or re-reading them. ``path`` is cleared (the copy is not the file's content)."""
+        import dataclasses
+
+        from motionkit.features import amp_observation
+
+        if history < 1:
+            raise SchemaError(f"history must be >= 1, got {history}", self.path)
+        short = [n for n, T in zip(self.clip_names, self.clip_frames) if T < history + 1]
+        if short:
+            raise SchemaError(f"clips shorter than history {history} + 1 frames: {', '.join(short)}", self.path)
+        windows, wframe, wclip, wskill = [], [], [], []
+        for c, (off, T) in enumerate(zip(np.asarray(self.clip_offsets), np.asarray(self.clip_frames))):
+            t = np.arange(history, int(T))
+            hist = self.features[off + t[:, None] + np.arange(-history + 1, 1)[None, :]]
+            sid = int(self.clip_skill[c])
+            windows.append(amp_observation(hist, sid, self.one_hot_width).astype(np.float32))
+            wframe.append(off + t)
+            wclip.append(np.full(len(t), c))
+            wskill.append(np.full(len(t), sid))
+        ws = np.concatenate(wskill)
+        order = np.argsort(ws, kind="stable")  # grouped by skill, clips in dataset order within a skill
+        count = np.bincount(ws, minlength=self.num_skills)
+        ds = dataclasses.replace(
+            self, history=int(history), windows=np.concatenate(windows)[order],
+            window_frame=np.concatenate(wframe)[order], window_clip=np.concatenate(wclip)[order],
+            window_skill=ws[order], skill_window_start=np.concatenate([[0], np.cumsum(count)[:-1]]),
+            skill_window_count=count, path=None)
+        ds.check()
+        return ds
+
     # ------------------------------------------------------------------ checks
     def check(self, path: str | Path | None = None) -> None:
         """Raise :class:`SchemaError` if shapes, indices or values are inconsistent."""

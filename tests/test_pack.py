@@ -190,6 +190,22 @@ def test_windows_are_three_frames_of_one_clip(world, plain):
     np.testing.assert_array_equal(ds.qpos[ds.clip_offsets[k] : ds.clip_offsets[k] + ds.clip_frames[k]], c.qpos)
 
 
+def test_with_history_is_what_pack_writes_with_that_history(world, plain):
+    """AmpDataset.with_history(H) rebuilds the windows from the stored rows exactly as pack does with history H."""
+    spec = world.spec(name="h5")
+    spec.write_text(spec.read_text().replace("history = 3", "history = 5"))
+    packed = pack(spec, world.out / "h5.h5").dataset
+    rebuilt = plain.with_history(5)
+    assert rebuilt.history == 5 and rebuilt.obs_dim == 5 * plain.feature_dim + plain.num_skills
+    for key in ("windows", "window_frame", "window_clip", "window_skill", "skill_window_start", "skill_window_count"):
+        np.testing.assert_array_equal(getattr(rebuilt, key), getattr(packed, key), err_msg=key)
+    assert rebuilt.num_windows == plain.num_windows - 2 * plain.num_clips  # two frames fewer a clip
+    same = plain.with_history(3)  # the identity
+    np.testing.assert_array_equal(same.windows, plain.windows)
+    with pytest.raises(SchemaError, match="shorter than history"):
+        plain.with_history(int(plain.clip_frames.min()))
+
+
 def test_one_hot_matches_the_spec(plain):
     ds = plain
     assert ds.skill_names == ["walk", "run"]
