@@ -32,6 +32,7 @@ the result is converted back to the MuJoCo IK model's qpos by name.
 
 from __future__ import annotations
 
+import copy
 import json
 import tempfile
 from collections.abc import Callable
@@ -104,25 +105,29 @@ class PlacoModel:
         for a, names in u.balls:
             jn = m.joint(int(np.flatnonzero(m.jnt_qposadr == a)[0])).name
             self.source.update({n: jn for n in names})
+        self._gather_indices()
+
+    def _gather_indices(self) -> None:
+        """The free root and scalar joints as one gather each way: ``x[_p] <-> qpos[_m]`` (placo stores the
+        root quaternion xyzw, MuJoCo wxyz); ball joints go through their angle conversion."""
+        a = self.free
+        self._p = np.concatenate([[0, 1, 2, 6, 3, 4, 5], self.scalar_p]).astype(int)
+        self._m = np.concatenate([np.arange(a, a + 7), self.scalar_m]).astype(int)
+        self._quat = slice(a + 3, a + 7)
 
     def to_placo(self, qpos: np.ndarray) -> np.ndarray:
+        """placo configuration (nq,) of the MuJoCo qpos ``qpos``."""
         x = np.zeros(self.nq)
-        a = self.free
-        x[0:3] = qpos[a : a + 3]
-        x[3:6] = qpos[a + 4 : a + 7]
-        x[6] = qpos[a + 3]
-        x[self.scalar_p] = qpos[self.scalar_m]
+        x[self._p] = qpos[self._m]
         for ip, am in zip(self.ball_p, self.ball_m):
             x[ip] = ball_to_xyz(qpos[am : am + 4])
         return x
 
     def to_mujoco(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
-        a = self.free
-        out[a : a + 3] = x[0:3]
-        out[a + 3] = x[6]
-        out[a + 4 : a + 7] = x[3:6]
-        out[a + 3 : a + 7] /= np.linalg.norm(out[a + 3 : a + 7])
-        out[self.scalar_m] = x[self.scalar_p]
+        """The MuJoCo qpos of placo configuration ``x``, written into ``out`` (root quaternion normalised)."""
+        out[self._m] = x[self._p]
+        q = out[self._quat]
+        q /= np.sqrt(q.dot(q))
         for ip, am in zip(self.ball_p, self.ball_m):
             out[am : am + 4] = xyz_to_ball(x[ip])
         return out
@@ -219,6 +224,10 @@ class PlacoSolver:
         self._init_precheck(precheck)
         joints = list(spec.hinge_joints)
         self.hinge_q = spec.qpos_indices(joints, m)
+        h = np.asarray(self.hinge_q, dtype=int)
+        # the hinges' qpos as a slice where they are one run (a view: the per-frame clamp check allocates less)
+        self._hinge_sel = slice(int(h[0]), int(h[-1]) + 1) if h.size and np.array_equal(
+            h, np.arange(h[0], h[-1] + 1)) else h
         self.vmax = spec.velocity_limits(joints)
 
     # ------------------------------------------------------------------ construction
@@ -290,20 +299,26 @@ class PlacoSolver:
         return groups
 
     def _add_posture_tasks(self, groups: dict[float, dict[str, float]]) -> None:
-        """One soft joints task toward the nominal pose per distinct posture cost (weight cost squared)."""
+        """One soft joints task toward the nominal pose per distinct posture cost (weight cost squared), owned
+        here (a refine pass takes them out of the solver, see _begin_pass)."""
         self.posture: list[tuple[Any, str, float]] = []
+        placo = _load_placo()
         for k, (c, joints) in enumerate(sorted(groups.items())):
-            task = self.solver.add_joints_task()
+            task = placo.JointsTask()
+            self.solver.add_task(task)
             task.set_joints(joints)
             task.configure(f"posture{k}", "soft", c**2)
             self.posture.append((task, f"posture{k}", c**2))
 
     def _add_reference_task(self, groups: dict[float, dict[str, float]]) -> None:
-        """The second-pass reference task on the posture joints (see solve(reference=...)): off until used."""
+        """The second-pass reference task on the posture joints (see solve(reference=...)), outside the solver
+        until a refine pass adds it."""
         robot = self.pm.robot
         self.ref_joints = [j for js in groups.values() for j in js]
         self.ref_idx = np.array([robot.get_joint_offset(j) for j in self.ref_joints], dtype=int)
-        self.ref_task = self.solver.add_joints_task()
+        # Owned here and in the solver only during a refine pass (_begin_pass, _end_pass): a soft task at weight
+        # 0 still costs the QP its rows (a sixth of the first pass's solve on G1).
+        self.ref_task = _load_placo().JointsTask()
         self.ref_task.set_joints({j: 0.0 for j in self.ref_joints})
         self.ref_task.configure("reference", "soft", 0.0)
 
@@ -350,19 +365,17 @@ class PlacoSolver:
         return i1, i2, m.eq_data[k, :5].copy(), q10, q20
 
     def _init_precheck(self, precheck: bool) -> None:
-        """The collision pre-check's state (see _step): the pairs' MuJoCo collision geoms, their bounding
-        spheres, a scratch MjData."""
+        """The collision pre-check's state (see _step, _clear): a copy of the IK model whose collision
+        detection sees the self-collision pairs only (:func:`_pair_contact_model`), the geom pairs it cannot
+        express, a scratch MjData."""
         m = self.model
         self.precheck = precheck
         self.precheck_skipped = 0  # collision steps solved without the constraint (clear after the step)
         self.precheck_steps = 0
-        gp = [(m.geom(a).id, m.geom(b).id) for A, B in collision_geom_pairs(m, self.pairs) for a in A for b in B]
-        self._ga = np.array([a for a, _ in gp], dtype=int)
-        self._gb = np.array([b for _, b in gp], dtype=int)
-        self._rb = m.geom_rbound[self._ga] + m.geom_rbound[self._gb] if gp else np.zeros(0)
-        self._cdata = mujoco.MjData(m)
-        self._cq = np.zeros(m.nq)
-        self._ft = np.zeros(6)
+        geom_pairs = [(int(m.geom(a).id), int(m.geom(b).id))
+                      for A, B in collision_geom_pairs(m, self.pairs) for a in A for b in B]
+        self._cmodel, self._loop_pairs = _pair_contact_model(m, geom_pairs, self.collision_margin)
+        self._cdata = mujoco.MjData(self._cmodel)
 
     # ------------------------------------------------------------------ helpers
     def settings(self) -> dict[str, Any]:
@@ -395,21 +408,25 @@ class PlacoSolver:
     def _clear(self) -> bool:
         """Whether the robot's state keeps every geom pair of the self-collision pairs at least
         ``collision_margin`` apart: MuJoCo distances (meshes as convex hulls, as placo's hpp-fcl
-        hulls), pairs whose bounding spheres are farther apart than that skipped."""
-        if not len(self._ga):
-            return True
-        m, d = self.model, self._cdata
-        d.qpos[:] = self.pm.to_mujoco(self.pm.robot.state.q, self._cq)
+        hulls), all pairs in one ``mj_collision`` of the pair contact model (a contact closer than the
+        margin fails; the broad and mid phase skip pairs farther apart in C), the pairs that model cannot
+        express by ``mj_geomDistance``."""
+        m, d = self._cmodel, self._cdata
+        self.pm.to_mujoco(self.pm.robot.state.q, d.qpos)
         mujoco.mj_kinematics(m, d)
         thr = self.collision_margin
-        gap = np.linalg.norm(d.geom_xpos[self._ga] - d.geom_xpos[self._gb], axis=1) - self._rb
-        for k in np.flatnonzero(gap < thr):
-            if mujoco.mj_geomDistance(m, d, int(self._ga[k]), int(self._gb[k]), thr, self._ft) < thr:
+        mujoco.mj_collision(m, d)
+        n = d.ncon
+        if n and d.contact.dist[:n].min() < thr:
+            return False
+        for ga, gb in self._loop_pairs:
+            if mujoco.mj_geomDistance(m, d, ga, gb, thr, None) < thr:
                 return False
         return True
 
-    def _step(self, collide: bool = False) -> float:
-        """One QP step applied to the robot state; returns the largest joint change.
+    def _step(self, collide: bool = False) -> np.ndarray:
+        """One QP step applied to the robot state; returns the step (placo's velocity vector, see
+        ``_joint_change``).
 
         ``collide`` adds the self-collision constraint to this step. Only the state
         after a frame's last step is output, and that state is guarded by the last
@@ -421,17 +438,19 @@ class PlacoSolver:
         (``_clear``) it stands (the constraint would have held anyway), else the step is solved
         again from the same state with the constraint.
         """
-        self._update_coupling()
+        if self.coupling is not None:
+            self._update_coupling()
+        robot = self.pm.robot
         if collide and self.pairs and self.precheck:
             self.precheck_steps += 1
-            x0 = self.pm.robot.state.q.copy()
+            x0 = robot.state.q.copy()  # state.q is a view of placo's vector
             dq = self.solver.solve(True)
-            self.pm.robot.update_kinematics()
+            robot.update_kinematics()
             if self._clear():
                 self.precheck_skipped += 1
-                return float(np.abs(dq[6:]).max()) if dq.size > 6 else 0.0
-            self.pm.robot.state.q = x0
-            self.pm.robot.update_kinematics()
+                return dq
+            robot.state.q = x0
+            robot.update_kinematics()
         c = None
         if collide and self.pairs:
             c = self.solver.add_avoid_self_collisions_constraint()
@@ -451,7 +470,12 @@ class PlacoSolver:
         finally:
             if c is not None:
                 self.solver.remove_constraint(c)
-        self.pm.robot.update_kinematics()
+        robot.update_kinematics()
+        return dq
+
+    @staticmethod
+    def _joint_change(dq: np.ndarray) -> float:
+        """The largest joint change of step ``dq`` (the floating base's six velocities left out)."""
         return float(np.abs(dq[6:]).max()) if dq.size > 6 else 0.0
 
     # ------------------------------------------------------------------ solve
@@ -503,47 +527,55 @@ class PlacoSolver:
 
     def _pass_targets(self, targets, reference: np.ndarray | None) -> _PassTargets:
         """The targets in the tasks' terms: positions, rotation matrices, the cost scales of the tasks that
-        have them, the first pass's knee pulls by URDF joint."""
-        return _PassTargets(
+        have them, the first pass's knee pulls by URDF joint; and from them the per-frame work (which task
+        attribute takes which array, which task weights follow which scale)."""
+        p = _PassTargets(
             pos={n: np.ascontiguousarray(targets.pos[n]) for n in targets.pos},
-            rot={n: np.stack([_quat_mat(x) for x in targets.quat[n]]) for n in set(self.rot_tasks) | set(self.rel_rot)},
+            rot={n: _quat_mats(targets.quat[n]) for n in set(self.rot_tasks) | set(self.rel_rot)},
             oscale={n: targets.orientation_scale[n] for n in self.rot_tasks if n in targets.orientation_scale},
             pscale={n: targets.position_scale[n] for n in self.pos_tasks if n in targets.position_scale},
             knees=[(self.urdf_joint[j], np.asarray(v)) for j, v in getattr(targets, "joint_ref", {}).items()
                    if j in self.urdf_joint] if reference is None else [],
         )
+        p.assign = [*((task, "target_world", p.pos[n]) for n, task in self.pos_tasks.items()),
+                    *((task, "R_world_frame", p.rot[n]) for n, task in self.rot_tasks.items()),
+                    *((task, "target", p.pos[n]) for n, task in self.rel_pos.items()),
+                    *((task, "R_a_b", p.rot[n]) for n, task in self.rel_rot.items())]
+        p.weights = [*((self.pos_tasks[n], f"{n}_pos", self.pos_weight[n], v) for n, v in p.pscale.items()),
+                     *((self.rot_tasks[n], f"{n}_rot", self.rot_weight[n], v) for n, v in p.oscale.items())]
+        p.last = [np.nan] * len(p.weights)
+        if p.knees:
+            cols = [(j, np.asarray(v, dtype=float).tolist()) for j, v in p.knees]
+            p.knee_rows = [{j: c[t] for j, c in cols} for t in range(targets.num_frames)]
+        return p
 
     def _begin_pass(self, p: _PassTargets, reference: np.ndarray | None) -> None:
         """Weights of this pass: the knee task on for the first pass's knee pulls; in the refine pass the
-        posture tasks off and the reference task at ``[ik] refine_weight`` squared."""
+        posture tasks out of the solver and the reference task in it at ``[ik] refine_weight`` squared."""
         ik = self.spec.ik
         assert ik is not None
         if p.knees:
             self.knee_task.configure("knee_ref", "soft", ik.knee_weight ** 2)
         if reference is not None:
             w = float(getattr(ik, "refine_weight", 1.0)) ** 2
-            for task, name, _ in self.posture:
-                task.configure(name, "soft", 0.0)
+            for task, _, _ in self.posture:  # weight 0 in this pass: out of the QP
+                self.solver.remove_task(task)
             self.ref_task.configure("reference", "soft", w)
+            self.solver.add_task(self.ref_task)
 
     def _set_task_targets(self, p: _PassTargets, t: int) -> None:
-        """Frame ``t``'s targets on every task, with the cost scales of the frame (a position task's only
-        where it changed)."""
-        for n, task in self.pos_tasks.items():
-            task.target_world = p.pos[n][t]
-            if n in p.pscale and p.pscale[n][t] != p.last.get(n):  # reconfigure only on a change
-                task.configure(f"{n}_pos", "soft", (self.pos_weight[n] * p.pscale[n][t]) ** 2)
-                p.last[n] = p.pscale[n][t]
-        for n, task in self.rot_tasks.items():
-            task.R_world_frame = p.rot[n][t]
-            if n in p.oscale:
-                task.configure(f"{n}_rot", "soft", (self.rot_weight[n] * p.oscale[n][t]) ** 2)
-        for n, task in self.rel_pos.items():
-            task.target = p.pos[n][t]
-        for n, task in self.rel_rot.items():
-            task.R_a_b = p.rot[n][t]
-        if p.knees:
-            self.knee_task.set_joints({j: float(v[t]) for j, v in p.knees})
+        """Frame ``t``'s targets on every task, with the cost scales of the frame (a task reconfigured only
+        where its scale changed)."""
+        for task, attr, values in p.assign:
+            setattr(task, attr, values[t])
+        last = p.last
+        for k, (task, name, weight, scale) in enumerate(p.weights):
+            s = scale[t]
+            if s != last[k]:
+                task.configure(name, "soft", (weight * s) ** 2)
+                last[k] = s
+        if p.knee_rows:
+            self.knee_task.set_joints(p.knee_rows[t])
 
     def _refine_frame(self, ref: np.ndarray) -> None:
         """A refine-pass frame: from the reference pose ``ref`` (nq,), toward it, without velocity limits; the
@@ -570,9 +602,11 @@ class PlacoSolver:
                 self._step(collide=it + 5 >= n)
         else:
             self.solver.enable_velocity_limits(True)
-            for it in range(max(self.iterations, ik.max_iterations)):
-                step = self._step(collide=it + 1 >= self.iterations)
-                if it + 1 >= self.iterations and step < ik.step_tolerance:
+            n = max(self.iterations, ik.max_iterations)
+            for it in range(n):
+                dq = self._step(collide=it + 1 >= self.iterations)
+                # the step size only matters where another step could follow
+                if self.iterations <= it + 1 < n and self._joint_change(dq) < ik.step_tolerance:
                     break
 
     def _settle_frame(self, t: int, cur: np.ndarray, qpos: np.ndarray, *, clamp: bool, max_dq: np.ndarray) -> None:
@@ -584,7 +618,9 @@ class PlacoSolver:
         changed = False
         if clamp:
             # Velocity limits are per frame: clamp the frame's total joint change.
-            changed = clamp_step(cur, qpos[t - 1], self.hinge_q, max_dq)
+            prev, sel = qpos[t - 1], self._hinge_sel
+            step = np.abs(cur[sel] - prev[sel])
+            changed = bool((step > max_dq).any()) and clamp_step(cur, prev, self.hinge_q, max_dq)
         if m.neq > 0:
             # The clamp, or what the linearised loops leave, is projected back onto the chains.
             d.qpos[:] = cur
@@ -600,15 +636,16 @@ class PlacoSolver:
 
     def _end_pass(self, p: _PassTargets, reference: np.ndarray | None) -> None:
         """Put the task weights back as the constructor set them (knee task off, position tasks at their
-        weights, posture on and reference off)."""
+        weights, posture tasks in the solver and the reference task out)."""
         if p.knees:
             self.knee_task.set_joints({})
             self.knee_task.configure("knee_ref", "soft", 0.0)
         for n in p.pscale:
             self.pos_tasks[n].configure(f"{n}_pos", "soft", self.pos_weight[n] ** 2)
         if reference is not None:
-            for task, name, w in self.posture:
-                task.configure(name, "soft", w)
+            for task, _, _ in self.posture:
+                self.solver.add_task(task)
+            self.solver.remove_task(self.ref_task)
             self.ref_task.configure("reference", "soft", 0.0)
 
 
@@ -621,7 +658,10 @@ class _PassTargets:
     oscale: dict[str, np.ndarray]  # orientation task -> (T,) cost scale
     pscale: dict[str, np.ndarray]  # position task -> (T,) cost scale
     knees: list[tuple[str, np.ndarray]]  # first pass: (URDF knee joint, (T,) angle)
-    last: dict[str, float] = field(default_factory=dict)  # position task -> the scale it was last configured with
+    assign: list[tuple[Any, str, np.ndarray]] = field(default_factory=list)  # (task, attribute, (T, ...) values)
+    weights: list[tuple[Any, str, float, np.ndarray]] = field(default_factory=list)  # (task, name, weight, (T,) scale)
+    last: list[float] = field(default_factory=list)  # per entry of weights: the scale it was last configured with
+    knee_rows: list[dict[str, float]] = field(default_factory=list)  # first pass: the knee task's joints per frame
 
 
 def _collision_pairs(spec: RobotSpec) -> list[tuple[str, ...]]:
@@ -636,8 +676,57 @@ def _collision_pairs(spec: RobotSpec) -> list[tuple[str, ...]]:
     return pairs
 
 
-def _quat_mat(q: np.ndarray) -> np.ndarray:
-    out = np.empty(9)
-    mujoco.mju_quat2Mat(out, q)
-    return out.reshape(3, 3)
+def _pair_contact_model(m: mujoco.MjModel, geom_pairs: list[tuple[int, int]],
+                        margin: float) -> tuple[mujoco.MjModel, list[tuple[int, int]]]:
+    """A copy of ``m`` whose collision detection (``mj_collision``) reports contacts between the geoms of
+    ``geom_pairs`` only, each pair with ``margin`` (a contact wherever MuJoCo finds them closer than about
+    that), and the geom pairs it cannot express, to be asked one by one.
 
+    Each pair of bodies is enabled by one contype / conaffinity bit: a body that takes part in the most
+    pairs not yet enabled gets the next bit as contype on its geoms and as conaffinity on its partners'
+    geoms, so a geom pair collides exactly when its bodies form a pair. Parent filtering is off, exclusions
+    are voided, the override margin is off; every other geom has neither bit. MuJoCo never collides two
+    bodies welded into one rigid body, and there are 31 bits: such pairs, and any beyond the bits, are
+    returned."""
+    c = copy.copy(m)  # MjModel copies are deep
+    c.geom_contype[:] = 0
+    c.geom_conaffinity[:] = 0
+    off = int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
+    c.opt.disableflags = (c.opt.disableflags & ~off) | int(mujoco.mjtDisableBit.mjDSBL_FILTERPARENT)
+    c.opt.enableflags &= ~int(mujoco.mjtEnableBit.mjENBL_OVERRIDE)
+    if c.nexclude:
+        c.exclude_signature[:] = -1  # matches no body pair
+    body = [(int(m.geom_bodyid[a]), int(m.geom_bodyid[b])) for a, b in geom_pairs]
+    weld = m.body_weldid
+    loop = [g for g, (a, b) in zip(geom_pairs, body) if weld[a] == weld[b]]
+    todo = {(a, b) for a, b in body if weld[a] != weld[b]}
+    for bit in range(31):
+        if not todo:
+            break
+        degree: dict[int, int] = {}
+        for a, b in sorted(todo):
+            degree[a] = degree.get(a, 0) + 1
+            degree[b] = degree.get(b, 0) + 1
+        hub = max(degree, key=degree.__getitem__)
+        partners = {b if a == hub else a for a, b in todo if hub in (a, b)}
+        for (ga, gb), (a, b) in zip(geom_pairs, body):
+            for g, h, ba, bb in ((ga, gb, a, b), (gb, ga, b, a)):
+                if ba == hub and bb in partners:
+                    c.geom_contype[g] |= 1 << bit
+                    c.geom_conaffinity[h] |= 1 << bit
+        todo = {p for p in todo if hub not in p}
+    loop += [g for g, p in zip(geom_pairs, body) if p in todo]
+    for ga, gb in geom_pairs:
+        c.geom_margin[[ga, gb]] = margin
+        c.geom_gap[[ga, gb]] = 0.0
+    return c, loop
+
+
+def _quat_mats(quats: np.ndarray) -> np.ndarray:
+    """Rotation matrices (T, 3, 3) of quaternions (T, 4) wxyz (MuJoCo's own conversion, row by row)."""
+    q = np.ascontiguousarray(quats, dtype=float)
+    out = np.empty((len(q), 9))
+    quat2mat = mujoco.mju_quat2Mat
+    for o, x in zip(out, q):
+        quat2mat(o, x)
+    return out.reshape(-1, 3, 3)
