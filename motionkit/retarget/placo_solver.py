@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -127,7 +128,7 @@ class PlacoModel:
         """The MuJoCo qpos of placo configuration ``x``, written into ``out`` (root quaternion normalised)."""
         out[self._m] = x[self._p]
         q = out[self._quat]
-        q /= np.sqrt(q.dot(q))
+        q /= math.sqrt(q.dot(q))  # = np.linalg.norm(q)
         for ip, am in zip(self.ball_p, self.ball_m):
             out[am : am + 4] = xyz_to_ball(x[ip])
         return out
@@ -209,14 +210,12 @@ class PlacoSolver:
         self.solver = self._make_solver(placo)
         self._add_target_tasks()
         groups = self._posture_groups()
-        self._add_posture_tasks(groups)
-        self._add_reference_task(groups)
-        # First-pass pull of the knee hinges to the human's flexion (Targets.joint_ref, [ik] knee_weight).
-        self.knee_task = self.solver.add_joints_task()
-        self.knee_task.set_joints({})
-        self.knee_task.configure("knee_ref", "soft", 0.0)
+        self.posture_groups = sorted(groups.items())
+        self._reference_joints(groups)
         self.urdf_joint = {self.pm.source[j]: j for j in self.joint_names}
-        self.solver.add_regularization_task(ik.damping)
+        self._tail: list[Any] = []
+        self._tail_kind: tuple[bool, bool] | None = None
+        self._build_tail(refine=False, knees=False)
         self._add_closed_chains()
         self.collision_margin = collision_margin
         self.collision_trigger = collision_trigger
@@ -298,29 +297,47 @@ class PlacoSolver:
                 groups.setdefault(c, {})[j] = float(nominal[robot.get_joint_offset(j)])
         return groups
 
-    def _add_posture_tasks(self, groups: dict[float, dict[str, float]]) -> None:
-        """One soft joints task toward the nominal pose per distinct posture cost (weight cost squared), owned
-        here (a refine pass takes them out of the solver, see _begin_pass)."""
-        self.posture: list[tuple[Any, str, float]] = []
-        placo = _load_placo()
-        for k, (c, joints) in enumerate(sorted(groups.items())):
-            task = placo.JointsTask()
-            self.solver.add_task(task)
-            task.set_joints(joints)
-            task.configure(f"posture{k}", "soft", c**2)
-            self.posture.append((task, f"posture{k}", c**2))
-
-    def _add_reference_task(self, groups: dict[float, dict[str, float]]) -> None:
-        """The second-pass reference task on the posture joints (see solve(reference=...)), outside the solver
-        until a refine pass adds it."""
+    def _reference_joints(self, groups: dict[float, dict[str, float]]) -> None:
+        """The refine pass's reference task joints (the posture joints) and their placo indices."""
         robot = self.pm.robot
         self.ref_joints = [j for js in groups.values() for j in js]
         self.ref_idx = np.array([robot.get_joint_offset(j) for j in self.ref_joints], dtype=int)
-        # Owned here and in the solver only during a refine pass (_begin_pass, _end_pass): a soft task at weight
-        # 0 still costs the QP its rows (a sixth of the first pass's solve on G1).
-        self.ref_task = _load_placo().JointsTask()
-        self.ref_task.set_joints({j: 0.0 for j in self.ref_joints})
-        self.ref_task.configure("reference", "soft", 0.0)
+
+    def _build_tail(self, *, refine: bool, knees: bool) -> None:
+        """The soft joint-space tasks of a pass, after the target tasks, in the order the solver sums them:
+        in a first pass one posture task toward the nominal pose per distinct posture cost (weight cost
+        squared), in a refine pass the reference task (``[ik] refine_weight`` squared, its joints set every
+        frame by _refine_frame); the knee task when the pass pulls knees (``Targets.joint_ref``, ``[ik]
+        knee_weight`` squared); the regularisation task (``[ik] damping``).
+
+        A task a pass does not use is not in the solver: a soft task at weight 0 still costs the QP its rows
+        (the posture and the reference task each about a sixth of a G1 step). placo sums its tasks in the
+        order they were added, so the tail is built anew, in this order, whenever a pass needs other tasks
+        than the last one (the results equal those of every task in, at weight 0 where unused)."""
+        if self._tail_kind == (refine, knees):
+            return
+        ik = self.spec.ik
+        assert ik is not None
+        solver = self.solver
+        for task in self._tail:
+            solver.remove_task(task)  # the solver's own task: deleted
+        self.posture: list[Any] = []
+        self.ref_task = self.knee_task = None
+        if not refine:
+            for k, (c, joints) in enumerate(self.posture_groups):
+                task = solver.add_joints_task()
+                task.set_joints(joints)
+                task.configure(f"posture{k}", "soft", c**2)
+                self.posture.append(task)
+        else:
+            self.ref_task = solver.add_joints_task()
+            self.ref_task.configure("reference", "soft", float(getattr(ik, "refine_weight", 1.0)) ** 2)
+        if knees:
+            self.knee_task = solver.add_joints_task()
+            self.knee_task.configure("knee_ref", "soft", ik.knee_weight ** 2)
+        reg = solver.add_regularization_task(ik.damping)
+        self._tail = [*self.posture, *(t for t in (self.ref_task, self.knee_task) if t is not None), reg]
+        self._tail_kind = (refine, knees)
 
     def _add_closed_chains(self) -> None:
         """The model's active equalities as hard constraints: a connect equality as a relative-position task
@@ -376,6 +393,7 @@ class PlacoSolver:
                       for A, B in collision_geom_pairs(m, self.pairs) for a in A for b in B]
         self._cmodel, self._loop_pairs = _pair_contact_model(m, geom_pairs, self.collision_margin)
         self._cdata = mujoco.MjData(self._cmodel)
+        self._converted = False  # whether _cdata.qpos is the robot state's qpos (set by _step, used once)
 
     # ------------------------------------------------------------------ helpers
     def settings(self) -> dict[str, Any]:
@@ -441,6 +459,7 @@ class PlacoSolver:
         if self.coupling is not None:
             self._update_coupling()
         robot = self.pm.robot
+        self._converted = False
         if collide and self.pairs and self.precheck:
             self.precheck_steps += 1
             x0 = robot.state.q.copy()  # state.q is a view of placo's vector
@@ -448,6 +467,7 @@ class PlacoSolver:
             robot.update_kinematics()
             if self._clear():
                 self.precheck_skipped += 1
+                self._converted = True  # the pre-check's qpos is this state's (see _settle_frame)
                 return dq
             robot.state.q = x0
             robot.update_kinematics()
@@ -523,6 +543,7 @@ class PlacoSolver:
             spec, self.model, targets.pos[pelvis.name][0], targets.quat[pelvis.name][0])
         self.pm.robot.state.q = self.pm.to_placo(q0)
         self.pm.robot.update_kinematics()
+        self._converted = False
         return q0
 
     def _pass_targets(self, targets, reference: np.ndarray | None) -> _PassTargets:
@@ -550,18 +571,9 @@ class PlacoSolver:
         return p
 
     def _begin_pass(self, p: _PassTargets, reference: np.ndarray | None) -> None:
-        """Weights of this pass: the knee task on for the first pass's knee pulls; in the refine pass the
-        posture tasks out of the solver and the reference task in it at ``[ik] refine_weight`` squared."""
-        ik = self.spec.ik
-        assert ik is not None
-        if p.knees:
-            self.knee_task.configure("knee_ref", "soft", ik.knee_weight ** 2)
-        if reference is not None:
-            w = float(getattr(ik, "refine_weight", 1.0)) ** 2
-            for task, _, _ in self.posture:  # weight 0 in this pass: out of the QP
-                self.solver.remove_task(task)
-            self.ref_task.configure("reference", "soft", w)
-            self.solver.add_task(self.ref_task)
+        """The joint-space tasks of this pass (_build_tail): posture tasks in the first pass, the reference
+        task in the refine pass, the knee task for the first pass's knee pulls."""
+        self._build_tail(refine=reference is not None, knees=bool(p.knees))
 
     def _set_task_targets(self, p: _PassTargets, t: int) -> None:
         """Frame ``t``'s targets on every task, with the cost scales of the frame (a task reconfigured only
@@ -614,7 +626,11 @@ class PlacoSolver:
         ``qpos[t - 1]`` clamped to ``max_dq``; projected back onto the closed chains (their residual before that
         tracked in ``loop_residual`` after frame 0); the robot state updated when either changed it."""
         m, d, pm = self.model, self.data, self.pm
-        pm.to_mujoco(pm.robot.state.q, cur)
+        if self._converted:  # the frame's last step was a pre-checked one: its conversion is the state's
+            cur[:] = self._cdata.qpos
+            self._converted = False
+        else:
+            pm.to_mujoco(pm.robot.state.q, cur)
         changed = False
         if clamp:
             # Velocity limits are per frame: clamp the frame's total joint change.
@@ -635,18 +651,10 @@ class PlacoSolver:
             pm.robot.update_kinematics()
 
     def _end_pass(self, p: _PassTargets, reference: np.ndarray | None) -> None:
-        """Put the task weights back as the constructor set them (knee task off, position tasks at their
-        weights, posture tasks in the solver and the reference task out)."""
-        if p.knees:
-            self.knee_task.set_joints({})
-            self.knee_task.configure("knee_ref", "soft", 0.0)
+        """Put the position task weights back as the constructor set them (the next pass builds its own
+        joint-space tasks)."""
         for n in p.pscale:
             self.pos_tasks[n].configure(f"{n}_pos", "soft", self.pos_weight[n] ** 2)
-        if reference is not None:
-            for task, _, _ in self.posture:
-                self.solver.add_task(task)
-            self.solver.remove_task(self.ref_task)
-            self.ref_task.configure("reference", "soft", 0.0)
 
 
 @dataclass
