@@ -173,3 +173,26 @@ def test_placo_pair_contact_model_leaves_welded_pairs_to_the_distance_loop():
     cm, loop = _pair_contact_model(m, [(g[0], g[1])], 0.005)
     assert loop == [(g[0], g[1])]
     assert not cm.geom_contype.any() and not cm.geom_conaffinity.any()
+
+
+def test_placo_refine_pass_leaves_the_first_pass_unchanged():
+    """A refine pass swaps the solver's joint-space tasks (posture out, reference in: _build_tail) and puts them
+    back in their order: the same solver's next first pass is bit-identical to its first, and a pass has no
+    unused task in the QP (a first pass: the target tasks, one posture task per cost group, the knee task,
+    the regularisation)."""
+    from motionkit.retarget.pipeline import load_keypoints, refine
+    from motionkit.retarget.solver import make_solver
+    from motionkit.retarget.targets import RobotGeometry, build_targets, prepare_human
+
+    spec = RobotSpec.load("g1")
+    kp, _ = load_keypoints(SFU, None)
+    tg = build_targets(prepare_human(kp), spec, RobotGeometry.measure(spec), 30.0)
+    s = make_solver("placo", spec)
+    first = s.solve(tg)
+    n_targets = len(s.pos_tasks) + len(s.rot_tasks) + len(s.rel_pos) + len(s.rel_rot)
+    assert tg.joint_ref and s.solver.tasks_count() == n_targets + len(s.posture_groups) + 2
+    second = refine(spec, s, tg, first)
+    assert s.ref_task is not None and not s.posture
+    again = s.solve(tg)
+    assert np.array_equal(first.qpos, again.qpos)
+    assert not np.array_equal(second.qpos, first.qpos)
