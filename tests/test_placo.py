@@ -127,52 +127,30 @@ def test_placo_collision_precheck_keeps_the_solution():
     assert np.abs(a.qpos - b.qpos).max() < 0.02  # rad / m: the constraint only bites where it is checked
 
 
-def test_placo_precheck_contact_model_matches_pair_distances():
-    """The pre-check's one mj_collision on the pair contact model says "clear" exactly where asking every geom
-    pair of [ik] self_collision_pairs by mj_geomDistance does (G1, random poses around the nominal one, many
-    of them with a pair inside the margin), and reports no contact outside those pairs."""
-    from motionkit.retarget.placo_solver import _pair_contact_model
+def test_placo_precheck_clear_matches_pair_distances():
+    """The pre-check's verdict (_clear) is "every geom pair of [ik] self_collision_pairs at least collision_margin
+    apart" by mj_geomDistance, on random G1 poses, many of them with a pair inside the margin."""
     from motionkit.retarget.solver import make_solver
     from motionkit.retarget.solver_common import collision_geom_pairs
 
     spec = RobotSpec.load("g1")
     s = make_solver("placo", spec)
     m, margin = s.model, s.collision_margin
-    pairs = [(int(m.geom(a).id), int(m.geom(b).id)) for A, B in collision_geom_pairs(m, s.pairs) for a in A for b in B]
-    cm, loop = _pair_contact_model(m, pairs, margin)
-    assert loop == []  # G1's pairs all fit the contype bits
-    d, cd = mujoco.MjData(m), mujoco.MjData(cm)
+    pairs = [(m.geom(a).id, m.geom(b).id) for A, B in collision_geom_pairs(m, s.pairs) for a in A for b in B]
+    d = mujoco.MjData(m)
     rng = np.random.default_rng(0)
     lim = spec.joint_limits(spec.hinge_joints)
-    allowed = {tuple(sorted(p)) for p in pairs}
     flagged = 0
     for _ in range(300):
         q = spec.nominal_qpos(m)
         q[s.hinge_q] = rng.uniform(lim[:, 0], lim[:, 1])
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
-        near = any(mujoco.mj_geomDistance(m, d, a, b, margin, None) < margin for a, b in pairs)
+        near = any(mujoco.mj_geomDistance(m, d, a, b, 1.0, None) < margin for a, b in pairs)
         s.pm.robot.state.q = s.pm.to_placo(q)
         assert s._clear() == (not near)
-        cd.qpos[:] = q
-        mujoco.mj_kinematics(cm, cd)
-        mujoco.mj_collision(cm, cd)
-        assert all(tuple(sorted(g)) in allowed for g in cd.contact.geom[: cd.ncon])
         flagged += near
     assert 30 < flagged < 270  # both answers are exercised
-
-
-def test_placo_pair_contact_model_leaves_welded_pairs_to_the_distance_loop():
-    """Two geoms of one rigid body never collide in MuJoCo: _pair_contact_model hands such a pair back."""
-    from motionkit.retarget.placo_solver import _pair_contact_model
-
-    m = RobotSpec.load("g1").ik_model
-    body = np.bincount(m.geom_bodyid[(m.geom_contype > 0) | (m.geom_conaffinity > 0)]).argmax()
-    g = [int(i) for i in np.flatnonzero(m.geom_bodyid == body)[:2]]
-    assert len(g) == 2
-    cm, loop = _pair_contact_model(m, [(g[0], g[1])], 0.005)
-    assert loop == [(g[0], g[1])]
-    assert not cm.geom_contype.any() and not cm.geom_conaffinity.any()
 
 
 def test_placo_refine_pass_leaves_the_first_pass_unchanged():

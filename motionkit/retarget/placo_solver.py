@@ -32,7 +32,6 @@ the result is converted back to the MuJoCo IK model's qpos by name.
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import tempfile
@@ -382,17 +381,15 @@ class PlacoSolver:
         return i1, i2, m.eq_data[k, :5].copy(), q10, q20
 
     def _init_precheck(self, precheck: bool) -> None:
-        """The collision pre-check's state (see _step, _clear): a copy of the IK model whose collision
-        detection sees the self-collision pairs only (:func:`_pair_contact_model`), the geom pairs it cannot
-        express, a scratch MjData."""
+        """The collision pre-check's state (see _step, _clear): the pairs' MuJoCo collision geoms as pairs of
+        Python ints, a scratch MjData."""
         m = self.model
         self.precheck = precheck
         self.precheck_skipped = 0  # collision steps solved without the constraint (clear after the step)
         self.precheck_steps = 0
-        geom_pairs = [(int(m.geom(a).id), int(m.geom(b).id))
-                      for A, B in collision_geom_pairs(m, self.pairs) for a in A for b in B]
-        self._cmodel, self._loop_pairs = _pair_contact_model(m, geom_pairs, self.collision_margin)
-        self._cdata = mujoco.MjData(self._cmodel)
+        self._geom_pairs = [(int(m.geom(a).id), int(m.geom(b).id))
+                            for A, B in collision_geom_pairs(m, self.pairs) for a in A for b in B]
+        self._cdata = mujoco.MjData(m)
         self._converted = False  # whether _cdata.qpos is the robot state's qpos (set by _step, used once)
 
     # ------------------------------------------------------------------ helpers
@@ -426,19 +423,16 @@ class PlacoSolver:
     def _clear(self) -> bool:
         """Whether the robot's state keeps every geom pair of the self-collision pairs at least
         ``collision_margin`` apart: MuJoCo distances (meshes as convex hulls, as placo's hpp-fcl
-        hulls), all pairs in one ``mj_collision`` of the pair contact model (a contact closer than the
-        margin fails; the broad and mid phase skip pairs farther apart in C), the pairs that model cannot
-        express by ``mj_geomDistance``."""
-        m, d = self._cmodel, self._cdata
+        hulls). Every pair is asked: a pair farther apart than the margin costs mj_geomDistance about a
+        microsecond, no more than a bounding-sphere test in numpy (or mj_collision on a model with only
+        these pairs enabled, which measured the same per frame)."""
+        m, d = self.model, self._cdata
         self.pm.to_mujoco(self.pm.robot.state.q, d.qpos)
         mujoco.mj_kinematics(m, d)
         thr = self.collision_margin
-        mujoco.mj_collision(m, d)
-        n = d.ncon
-        if n and d.contact.dist[:n].min() < thr:
-            return False
-        for ga, gb in self._loop_pairs:
-            if mujoco.mj_geomDistance(m, d, ga, gb, thr, None) < thr:
+        distance = mujoco.mj_geomDistance
+        for ga, gb in self._geom_pairs:
+            if distance(m, d, ga, gb, thr, None) < thr:
                 return False
         return True
 
@@ -682,52 +676,6 @@ def _collision_pairs(spec: RobotSpec) -> list[tuple[str, ...]]:
             raise ConfigError(f"[ik] self_collision_pairs: {list(p)} is not a pair of bodies",
                               spec.directory / "robot.toml")
     return pairs
-
-
-def _pair_contact_model(m: mujoco.MjModel, geom_pairs: list[tuple[int, int]],
-                        margin: float) -> tuple[mujoco.MjModel, list[tuple[int, int]]]:
-    """A copy of ``m`` whose collision detection (``mj_collision``) reports contacts between the geoms of
-    ``geom_pairs`` only, each pair with ``margin`` (a contact wherever MuJoCo finds them closer than about
-    that), and the geom pairs it cannot express, to be asked one by one.
-
-    Each pair of bodies is enabled by one contype / conaffinity bit: a body that takes part in the most
-    pairs not yet enabled gets the next bit as contype on its geoms and as conaffinity on its partners'
-    geoms, so a geom pair collides exactly when its bodies form a pair. Parent filtering is off, exclusions
-    are voided, the override margin is off; every other geom has neither bit. MuJoCo never collides two
-    bodies welded into one rigid body, and there are 31 bits: such pairs, and any beyond the bits, are
-    returned."""
-    c = copy.copy(m)  # MjModel copies are deep
-    c.geom_contype[:] = 0
-    c.geom_conaffinity[:] = 0
-    off = int(mujoco.mjtDisableBit.mjDSBL_CONTACT) | int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
-    c.opt.disableflags = (c.opt.disableflags & ~off) | int(mujoco.mjtDisableBit.mjDSBL_FILTERPARENT)
-    c.opt.enableflags &= ~int(mujoco.mjtEnableBit.mjENBL_OVERRIDE)
-    if c.nexclude:
-        c.exclude_signature[:] = -1  # matches no body pair
-    body = [(int(m.geom_bodyid[a]), int(m.geom_bodyid[b])) for a, b in geom_pairs]
-    weld = m.body_weldid
-    loop = [g for g, (a, b) in zip(geom_pairs, body) if weld[a] == weld[b]]
-    todo = {(a, b) for a, b in body if weld[a] != weld[b]}
-    for bit in range(31):
-        if not todo:
-            break
-        degree: dict[int, int] = {}
-        for a, b in sorted(todo):
-            degree[a] = degree.get(a, 0) + 1
-            degree[b] = degree.get(b, 0) + 1
-        hub = max(degree, key=degree.__getitem__)
-        partners = {b if a == hub else a for a, b in todo if hub in (a, b)}
-        for (ga, gb), (a, b) in zip(geom_pairs, body):
-            for g, h, ba, bb in ((ga, gb, a, b), (gb, ga, b, a)):
-                if ba == hub and bb in partners:
-                    c.geom_contype[g] |= 1 << bit
-                    c.geom_conaffinity[h] |= 1 << bit
-        todo = {p for p in todo if hub not in p}
-    loop += [g for g, p in zip(geom_pairs, body) if p in todo]
-    for ga, gb in geom_pairs:
-        c.geom_margin[[ga, gb]] = margin
-        c.geom_gap[[ga, gb]] = 0.0
-    return c, loop
 
 
 def _quat_mats(quats: np.ndarray) -> np.ndarray:
