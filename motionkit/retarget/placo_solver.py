@@ -390,7 +390,6 @@ class PlacoSolver:
         self._geom_pairs = [(int(m.geom(a).id), int(m.geom(b).id))
                             for A, B in collision_geom_pairs(m, self.pairs) for a in A for b in B]
         self._cdata = mujoco.MjData(m)
-        self._converted = False  # whether _cdata.qpos is the robot state's qpos (set by _step, used once)
 
     # ------------------------------------------------------------------ helpers
     def settings(self) -> dict[str, Any]:
@@ -453,7 +452,6 @@ class PlacoSolver:
         if self.coupling is not None:
             self._update_coupling()
         robot = self.pm.robot
-        self._converted = False
         if collide and self.pairs and self.precheck:
             self.precheck_steps += 1
             x0 = robot.state.q.copy()  # state.q is a view of placo's vector
@@ -461,7 +459,6 @@ class PlacoSolver:
             robot.update_kinematics()
             if self._clear():
                 self.precheck_skipped += 1
-                self._converted = True  # the pre-check's qpos is this state's (see _settle_frame)
                 return dq
             robot.state.q = x0
             robot.update_kinematics()
@@ -537,7 +534,6 @@ class PlacoSolver:
             spec, self.model, targets.pos[pelvis.name][0], targets.quat[pelvis.name][0])
         self.pm.robot.state.q = self.pm.to_placo(q0)
         self.pm.robot.update_kinematics()
-        self._converted = False
         return q0
 
     def _pass_targets(self, targets, reference: np.ndarray | None) -> _PassTargets:
@@ -620,11 +616,7 @@ class PlacoSolver:
         ``qpos[t - 1]`` clamped to ``max_dq``; projected back onto the closed chains (their residual before that
         tracked in ``loop_residual`` after frame 0); the robot state updated when either changed it."""
         m, d, pm = self.model, self.data, self.pm
-        if self._converted:  # the frame's last step was a pre-checked one: its conversion is the state's
-            cur[:] = self._cdata.qpos
-            self._converted = False
-        else:
-            pm.to_mujoco(pm.robot.state.q, cur)
+        pm.to_mujoco(pm.robot.state.q, cur)
         changed = False
         if clamp:
             # Velocity limits are per frame: clamp the frame's total joint change.
