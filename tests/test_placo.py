@@ -154,8 +154,8 @@ def test_placo_precheck_clear_matches_pair_distances():
 
 
 def test_placo_refine_pass_leaves_the_first_pass_unchanged():
-    """A refine pass swaps the solver's joint-space tasks (posture out, reference in: _build_tail) and puts them
-    back in their order: the same solver's next first pass is bit-identical to its first, and a pass has no
+    """A refine pass swaps the solver's joint-space tasks (posture out, reference in: _build_tail) and the next
+    first pass builds them anew in their order: it is bit-identical to the solver's first, and a pass has no
     unused task in the QP (a first pass: the target tasks, one posture task per cost group, the knee task,
     the regularisation)."""
     from motionkit.retarget.pipeline import load_keypoints, refine
