@@ -125,3 +125,52 @@ def test_placo_collision_precheck_keeps_the_solution():
     assert slow.precheck_steps == 0
     assert pair_collision_depth(spec, a.qpos) <= 0.001
     assert np.abs(a.qpos - b.qpos).max() < 0.02  # rad / m: the constraint only bites where it is checked
+
+
+def test_placo_precheck_clear_matches_pair_distances():
+    """The pre-check's verdict (_clear) is "every geom pair of [ik] self_collision_pairs at least collision_margin
+    apart" by mj_geomDistance, on random G1 poses, many of them with a pair inside the margin."""
+    from motionkit.retarget.solver import make_solver
+    from motionkit.retarget.solver_common import collision_geom_pairs
+
+    spec = RobotSpec.load("g1")
+    s = make_solver("placo", spec)
+    m, margin = s.model, s.collision_margin
+    pairs = [(m.geom(a).id, m.geom(b).id) for A, B in collision_geom_pairs(m, s.pairs) for a in A for b in B]
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    lim = spec.joint_limits(spec.hinge_joints)
+    flagged = 0
+    for _ in range(300):
+        q = spec.nominal_qpos(m)
+        q[s.hinge_q] = rng.uniform(lim[:, 0], lim[:, 1])
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        near = any(mujoco.mj_geomDistance(m, d, a, b, 1.0, None) < margin for a, b in pairs)
+        s.pm.robot.state.q = s.pm.to_placo(q)
+        assert s._clear() == (not near)
+        flagged += near
+    assert 30 < flagged < 270  # both answers are exercised
+
+
+def test_placo_refine_pass_leaves_the_first_pass_unchanged():
+    """A refine pass swaps the solver's joint-space tasks (posture out, reference in: _build_tail) and the next
+    first pass builds them anew in their order: it is bit-identical to the solver's first, and a pass has no
+    unused task in the QP (a first pass: the target tasks, one posture task per cost group, the knee task,
+    the regularisation)."""
+    from motionkit.retarget.pipeline import load_keypoints, refine
+    from motionkit.retarget.solver import make_solver
+    from motionkit.retarget.targets import RobotGeometry, build_targets, prepare_human
+
+    spec = RobotSpec.load("g1")
+    kp, _ = load_keypoints(SFU, None)
+    tg = build_targets(prepare_human(kp), spec, RobotGeometry.measure(spec), 30.0)
+    s = make_solver("placo", spec)
+    first = s.solve(tg)
+    n_targets = len(s.pos_tasks) + len(s.rot_tasks) + len(s.rel_pos) + len(s.rel_rot)
+    assert tg.joint_ref and s.solver.tasks_count() == n_targets + len(s.posture_groups) + 2
+    second = refine(spec, s, tg, first)
+    assert s.ref_task is not None and not s.posture
+    again = s.solve(tg)
+    assert np.array_equal(first.qpos, again.qpos)
+    assert not np.array_equal(second.qpos, first.qpos)

@@ -33,6 +33,7 @@ the result is converted back to the MuJoCo IK model's qpos by name.
 from __future__ import annotations
 
 import json
+import math
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -104,25 +105,29 @@ class PlacoModel:
         for a, names in u.balls:
             jn = m.joint(int(np.flatnonzero(m.jnt_qposadr == a)[0])).name
             self.source.update({n: jn for n in names})
+        self._gather_indices()
+
+    def _gather_indices(self) -> None:
+        """The free root and scalar joints as one gather each way: ``x[_p] <-> qpos[_m]`` (placo stores the
+        root quaternion xyzw, MuJoCo wxyz); ball joints go through their angle conversion."""
+        a = self.free
+        self._p = np.concatenate([[0, 1, 2, 6, 3, 4, 5], self.scalar_p]).astype(int)
+        self._m = np.concatenate([np.arange(a, a + 7), self.scalar_m]).astype(int)
+        self._quat = slice(a + 3, a + 7)
 
     def to_placo(self, qpos: np.ndarray) -> np.ndarray:
+        """placo configuration (nq,) of the MuJoCo qpos ``qpos``."""
         x = np.zeros(self.nq)
-        a = self.free
-        x[0:3] = qpos[a : a + 3]
-        x[3:6] = qpos[a + 4 : a + 7]
-        x[6] = qpos[a + 3]
-        x[self.scalar_p] = qpos[self.scalar_m]
+        x[self._p] = qpos[self._m]
         for ip, am in zip(self.ball_p, self.ball_m):
             x[ip] = ball_to_xyz(qpos[am : am + 4])
         return x
 
     def to_mujoco(self, x: np.ndarray, out: np.ndarray) -> np.ndarray:
-        a = self.free
-        out[a : a + 3] = x[0:3]
-        out[a + 3] = x[6]
-        out[a + 4 : a + 7] = x[3:6]
-        out[a + 3 : a + 7] /= np.linalg.norm(out[a + 3 : a + 7])
-        out[self.scalar_m] = x[self.scalar_p]
+        """The MuJoCo qpos of placo configuration ``x``, written into ``out`` (root quaternion normalised)."""
+        out[self._m] = x[self._p]
+        q = out[self._quat]
+        q /= math.sqrt(q.dot(q))  # = np.linalg.norm(q)
         for ip, am in zip(self.ball_p, self.ball_m):
             out[am : am + 4] = xyz_to_ball(x[ip])
         return out
@@ -204,14 +209,12 @@ class PlacoSolver:
         self.solver = self._make_solver(placo)
         self._add_target_tasks()
         groups = self._posture_groups()
-        self._add_posture_tasks(groups)
-        self._add_reference_task(groups)
-        # First-pass pull of the knee hinges to the human's flexion (Targets.joint_ref, [ik] knee_weight).
-        self.knee_task = self.solver.add_joints_task()
-        self.knee_task.set_joints({})
-        self.knee_task.configure("knee_ref", "soft", 0.0)
+        self.posture_groups = sorted(groups.items())
+        self._reference_joints(groups)
         self.urdf_joint = {self.pm.source[j]: j for j in self.joint_names}
-        self.solver.add_regularization_task(ik.damping)
+        self._tail: list[Any] = []
+        self._tail_kind: tuple[bool, bool] | None = None
+        self._build_tail(refine=False, knees=False)
         self._add_closed_chains()
         self.collision_margin = collision_margin
         self.collision_trigger = collision_trigger
@@ -219,6 +222,10 @@ class PlacoSolver:
         self._init_precheck(precheck)
         joints = list(spec.hinge_joints)
         self.hinge_q = spec.qpos_indices(joints, m)
+        h = np.asarray(self.hinge_q, dtype=int)
+        # the hinges' qpos as a slice where they are one run (a view: the per-frame clamp check allocates less)
+        self._hinge_sel = slice(int(h[0]), int(h[-1]) + 1) if h.size and np.array_equal(
+            h, np.arange(h[0], h[-1] + 1)) else h
         self.vmax = spec.velocity_limits(joints)
 
     # ------------------------------------------------------------------ construction
@@ -289,23 +296,47 @@ class PlacoSolver:
                 groups.setdefault(c, {})[j] = float(nominal[robot.get_joint_offset(j)])
         return groups
 
-    def _add_posture_tasks(self, groups: dict[float, dict[str, float]]) -> None:
-        """One soft joints task toward the nominal pose per distinct posture cost (weight cost squared)."""
-        self.posture: list[tuple[Any, str, float]] = []
-        for k, (c, joints) in enumerate(sorted(groups.items())):
-            task = self.solver.add_joints_task()
-            task.set_joints(joints)
-            task.configure(f"posture{k}", "soft", c**2)
-            self.posture.append((task, f"posture{k}", c**2))
-
-    def _add_reference_task(self, groups: dict[float, dict[str, float]]) -> None:
-        """The second-pass reference task on the posture joints (see solve(reference=...)): off until used."""
+    def _reference_joints(self, groups: dict[float, dict[str, float]]) -> None:
+        """The refine pass's reference task joints (the posture joints) and their placo indices."""
         robot = self.pm.robot
         self.ref_joints = [j for js in groups.values() for j in js]
         self.ref_idx = np.array([robot.get_joint_offset(j) for j in self.ref_joints], dtype=int)
-        self.ref_task = self.solver.add_joints_task()
-        self.ref_task.set_joints({j: 0.0 for j in self.ref_joints})
-        self.ref_task.configure("reference", "soft", 0.0)
+
+    def _build_tail(self, *, refine: bool, knees: bool) -> None:
+        """The soft joint-space tasks of a pass, after the target tasks, in the order the solver sums them:
+        in a first pass one posture task toward the nominal pose per distinct posture cost (weight cost
+        squared), in a refine pass the reference task (``[ik] refine_weight`` squared, its joints set every
+        frame by _refine_frame); the knee task when the pass pulls knees (``Targets.joint_ref``, ``[ik]
+        knee_weight`` squared); the regularisation task (``[ik] damping``).
+
+        A task a pass does not use is not in the solver: a soft task at weight 0 still costs the QP its rows
+        (the posture and the reference task each about a sixth of a G1 step). placo sums its tasks in the
+        order they were added, so the tail is built anew, in this order, whenever a pass needs other tasks
+        than the last one (the results equal those of every task in, at weight 0 where unused)."""
+        if self._tail_kind == (refine, knees):
+            return
+        ik = self.spec.ik
+        assert ik is not None
+        solver = self.solver
+        for task in self._tail:
+            solver.remove_task(task)  # the solver's own task: deleted
+        self.posture: list[Any] = []
+        self.ref_task = self.knee_task = None
+        if not refine:
+            for k, (c, joints) in enumerate(self.posture_groups):
+                task = solver.add_joints_task()
+                task.set_joints(joints)
+                task.configure(f"posture{k}", "soft", c**2)
+                self.posture.append(task)
+        else:
+            self.ref_task = solver.add_joints_task()
+            self.ref_task.configure("reference", "soft", float(getattr(ik, "refine_weight", 1.0)) ** 2)
+        if knees:
+            self.knee_task = solver.add_joints_task()
+            self.knee_task.configure("knee_ref", "soft", ik.knee_weight ** 2)
+        reg = solver.add_regularization_task(ik.damping)
+        self._tail = [*self.posture, *(t for t in (self.ref_task, self.knee_task) if t is not None), reg]
+        self._tail_kind = (refine, knees)
 
     def _add_closed_chains(self) -> None:
         """The model's active equalities as hard constraints: a connect equality as a relative-position task
@@ -350,19 +381,15 @@ class PlacoSolver:
         return i1, i2, m.eq_data[k, :5].copy(), q10, q20
 
     def _init_precheck(self, precheck: bool) -> None:
-        """The collision pre-check's state (see _step): the pairs' MuJoCo collision geoms, their bounding
-        spheres, a scratch MjData."""
+        """The collision pre-check's state (see _step, _clear): the pairs' MuJoCo collision geoms as pairs of
+        Python ints, a scratch MjData."""
         m = self.model
         self.precheck = precheck
         self.precheck_skipped = 0  # collision steps solved without the constraint (clear after the step)
         self.precheck_steps = 0
-        gp = [(m.geom(a).id, m.geom(b).id) for A, B in collision_geom_pairs(m, self.pairs) for a in A for b in B]
-        self._ga = np.array([a for a, _ in gp], dtype=int)
-        self._gb = np.array([b for _, b in gp], dtype=int)
-        self._rb = m.geom_rbound[self._ga] + m.geom_rbound[self._gb] if gp else np.zeros(0)
+        self._geom_pairs = [(int(m.geom(a).id), int(m.geom(b).id))
+                            for A, B in collision_geom_pairs(m, self.pairs) for a in A for b in B]
         self._cdata = mujoco.MjData(m)
-        self._cq = np.zeros(m.nq)
-        self._ft = np.zeros(6)
 
     # ------------------------------------------------------------------ helpers
     def settings(self) -> dict[str, Any]:
@@ -395,21 +422,22 @@ class PlacoSolver:
     def _clear(self) -> bool:
         """Whether the robot's state keeps every geom pair of the self-collision pairs at least
         ``collision_margin`` apart: MuJoCo distances (meshes as convex hulls, as placo's hpp-fcl
-        hulls), pairs whose bounding spheres are farther apart than that skipped."""
-        if not len(self._ga):
-            return True
+        hulls). Every pair is asked: a pair farther apart than the margin costs mj_geomDistance about a
+        microsecond, no more than a bounding-sphere test in numpy (or mj_collision on a model with only
+        these pairs enabled, which measured the same per frame)."""
         m, d = self.model, self._cdata
-        d.qpos[:] = self.pm.to_mujoco(self.pm.robot.state.q, self._cq)
+        self.pm.to_mujoco(self.pm.robot.state.q, d.qpos)
         mujoco.mj_kinematics(m, d)
         thr = self.collision_margin
-        gap = np.linalg.norm(d.geom_xpos[self._ga] - d.geom_xpos[self._gb], axis=1) - self._rb
-        for k in np.flatnonzero(gap < thr):
-            if mujoco.mj_geomDistance(m, d, int(self._ga[k]), int(self._gb[k]), thr, self._ft) < thr:
+        distance = mujoco.mj_geomDistance
+        for ga, gb in self._geom_pairs:
+            if distance(m, d, ga, gb, thr, None) < thr:
                 return False
         return True
 
-    def _step(self, collide: bool = False) -> float:
-        """One QP step applied to the robot state; returns the largest joint change.
+    def _step(self, collide: bool = False) -> np.ndarray:
+        """One QP step applied to the robot state; returns the step (placo's velocity vector, see
+        ``_joint_change``).
 
         ``collide`` adds the self-collision constraint to this step. Only the state
         after a frame's last step is output, and that state is guarded by the last
@@ -421,17 +449,19 @@ class PlacoSolver:
         (``_clear``) it stands (the constraint would have held anyway), else the step is solved
         again from the same state with the constraint.
         """
-        self._update_coupling()
+        if self.coupling is not None:
+            self._update_coupling()
+        robot = self.pm.robot
         if collide and self.pairs and self.precheck:
             self.precheck_steps += 1
-            x0 = self.pm.robot.state.q.copy()
+            x0 = robot.state.q.copy()  # state.q is a view of placo's vector
             dq = self.solver.solve(True)
-            self.pm.robot.update_kinematics()
+            robot.update_kinematics()
             if self._clear():
                 self.precheck_skipped += 1
-                return float(np.abs(dq[6:]).max()) if dq.size > 6 else 0.0
-            self.pm.robot.state.q = x0
-            self.pm.robot.update_kinematics()
+                return dq
+            robot.state.q = x0
+            robot.update_kinematics()
         c = None
         if collide and self.pairs:
             c = self.solver.add_avoid_self_collisions_constraint()
@@ -451,7 +481,12 @@ class PlacoSolver:
         finally:
             if c is not None:
                 self.solver.remove_constraint(c)
-        self.pm.robot.update_kinematics()
+        robot.update_kinematics()
+        return dq
+
+    @staticmethod
+    def _joint_change(dq: np.ndarray) -> float:
+        """The largest joint change of step ``dq`` (the floating base's six velocities left out)."""
         return float(np.abs(dq[6:]).max()) if dq.size > 6 else 0.0
 
     # ------------------------------------------------------------------ solve
@@ -503,47 +538,46 @@ class PlacoSolver:
 
     def _pass_targets(self, targets, reference: np.ndarray | None) -> _PassTargets:
         """The targets in the tasks' terms: positions, rotation matrices, the cost scales of the tasks that
-        have them, the first pass's knee pulls by URDF joint."""
-        return _PassTargets(
+        have them, the first pass's knee pulls by URDF joint; and from them the per-frame work (which task
+        attribute takes which array, which task weights follow which scale)."""
+        p = _PassTargets(
             pos={n: np.ascontiguousarray(targets.pos[n]) for n in targets.pos},
-            rot={n: np.stack([_quat_mat(x) for x in targets.quat[n]]) for n in set(self.rot_tasks) | set(self.rel_rot)},
+            rot={n: _quat_mats(targets.quat[n]) for n in set(self.rot_tasks) | set(self.rel_rot)},
             oscale={n: targets.orientation_scale[n] for n in self.rot_tasks if n in targets.orientation_scale},
             pscale={n: targets.position_scale[n] for n in self.pos_tasks if n in targets.position_scale},
             knees=[(self.urdf_joint[j], np.asarray(v)) for j, v in getattr(targets, "joint_ref", {}).items()
                    if j in self.urdf_joint] if reference is None else [],
         )
+        p.assign = [*((task, "target_world", p.pos[n]) for n, task in self.pos_tasks.items()),
+                    *((task, "R_world_frame", p.rot[n]) for n, task in self.rot_tasks.items()),
+                    *((task, "target", p.pos[n]) for n, task in self.rel_pos.items()),
+                    *((task, "R_a_b", p.rot[n]) for n, task in self.rel_rot.items())]
+        p.weights = [*((self.pos_tasks[n], f"{n}_pos", self.pos_weight[n], v) for n, v in p.pscale.items()),
+                     *((self.rot_tasks[n], f"{n}_rot", self.rot_weight[n], v) for n, v in p.oscale.items())]
+        p.last = [np.nan] * len(p.weights)
+        if p.knees:
+            cols = [(j, np.asarray(v, dtype=float).tolist()) for j, v in p.knees]
+            p.knee_rows = [{j: c[t] for j, c in cols} for t in range(targets.num_frames)]
+        return p
 
     def _begin_pass(self, p: _PassTargets, reference: np.ndarray | None) -> None:
-        """Weights of this pass: the knee task on for the first pass's knee pulls; in the refine pass the
-        posture tasks off and the reference task at ``[ik] refine_weight`` squared."""
-        ik = self.spec.ik
-        assert ik is not None
-        if p.knees:
-            self.knee_task.configure("knee_ref", "soft", ik.knee_weight ** 2)
-        if reference is not None:
-            w = float(getattr(ik, "refine_weight", 1.0)) ** 2
-            for task, name, _ in self.posture:
-                task.configure(name, "soft", 0.0)
-            self.ref_task.configure("reference", "soft", w)
+        """The joint-space tasks of this pass (_build_tail): posture tasks in the first pass, the reference
+        task in the refine pass, the knee task for the first pass's knee pulls."""
+        self._build_tail(refine=reference is not None, knees=bool(p.knees))
 
     def _set_task_targets(self, p: _PassTargets, t: int) -> None:
-        """Frame ``t``'s targets on every task, with the cost scales of the frame (a position task's only
-        where it changed)."""
-        for n, task in self.pos_tasks.items():
-            task.target_world = p.pos[n][t]
-            if n in p.pscale and p.pscale[n][t] != p.last.get(n):  # reconfigure only on a change
-                task.configure(f"{n}_pos", "soft", (self.pos_weight[n] * p.pscale[n][t]) ** 2)
-                p.last[n] = p.pscale[n][t]
-        for n, task in self.rot_tasks.items():
-            task.R_world_frame = p.rot[n][t]
-            if n in p.oscale:
-                task.configure(f"{n}_rot", "soft", (self.rot_weight[n] * p.oscale[n][t]) ** 2)
-        for n, task in self.rel_pos.items():
-            task.target = p.pos[n][t]
-        for n, task in self.rel_rot.items():
-            task.R_a_b = p.rot[n][t]
-        if p.knees:
-            self.knee_task.set_joints({j: float(v[t]) for j, v in p.knees})
+        """Frame ``t``'s targets on every task, with the cost scales of the frame (a task reconfigured only
+        where its scale changed)."""
+        for task, attr, values in p.assign:
+            setattr(task, attr, values[t])
+        last = p.last
+        for k, (task, name, weight, scale) in enumerate(p.weights):
+            s = scale[t]
+            if s != last[k]:
+                task.configure(name, "soft", (weight * s) ** 2)
+                last[k] = s
+        if p.knee_rows:
+            self.knee_task.set_joints(p.knee_rows[t])
 
     def _refine_frame(self, ref: np.ndarray) -> None:
         """A refine-pass frame: from the reference pose ``ref`` (nq,), toward it, without velocity limits; the
@@ -570,9 +604,11 @@ class PlacoSolver:
                 self._step(collide=it + 5 >= n)
         else:
             self.solver.enable_velocity_limits(True)
-            for it in range(max(self.iterations, ik.max_iterations)):
-                step = self._step(collide=it + 1 >= self.iterations)
-                if it + 1 >= self.iterations and step < ik.step_tolerance:
+            n = max(self.iterations, ik.max_iterations)
+            for it in range(n):
+                dq = self._step(collide=it + 1 >= self.iterations)
+                # the step size only matters where another step could follow
+                if self.iterations <= it + 1 < n and self._joint_change(dq) < ik.step_tolerance:
                     break
 
     def _settle_frame(self, t: int, cur: np.ndarray, qpos: np.ndarray, *, clamp: bool, max_dq: np.ndarray) -> None:
@@ -584,7 +620,9 @@ class PlacoSolver:
         changed = False
         if clamp:
             # Velocity limits are per frame: clamp the frame's total joint change.
-            changed = clamp_step(cur, qpos[t - 1], self.hinge_q, max_dq)
+            prev, sel = qpos[t - 1], self._hinge_sel
+            step = np.abs(cur[sel] - prev[sel])
+            changed = bool((step > max_dq).any()) and clamp_step(cur, prev, self.hinge_q, max_dq)
         if m.neq > 0:
             # The clamp, or what the linearised loops leave, is projected back onto the chains.
             d.qpos[:] = cur
@@ -599,17 +637,10 @@ class PlacoSolver:
             pm.robot.update_kinematics()
 
     def _end_pass(self, p: _PassTargets, reference: np.ndarray | None) -> None:
-        """Put the task weights back as the constructor set them (knee task off, position tasks at their
-        weights, posture on and reference off)."""
-        if p.knees:
-            self.knee_task.set_joints({})
-            self.knee_task.configure("knee_ref", "soft", 0.0)
+        """Put the position task weights back as the constructor set them (the next pass builds its own
+        joint-space tasks)."""
         for n in p.pscale:
             self.pos_tasks[n].configure(f"{n}_pos", "soft", self.pos_weight[n] ** 2)
-        if reference is not None:
-            for task, name, w in self.posture:
-                task.configure(name, "soft", w)
-            self.ref_task.configure("reference", "soft", 0.0)
 
 
 @dataclass
@@ -621,7 +652,10 @@ class _PassTargets:
     oscale: dict[str, np.ndarray]  # orientation task -> (T,) cost scale
     pscale: dict[str, np.ndarray]  # position task -> (T,) cost scale
     knees: list[tuple[str, np.ndarray]]  # first pass: (URDF knee joint, (T,) angle)
-    last: dict[str, float] = field(default_factory=dict)  # position task -> the scale it was last configured with
+    assign: list[tuple[Any, str, np.ndarray]] = field(default_factory=list)  # (task, attribute, (T, ...) values)
+    weights: list[tuple[Any, str, float, np.ndarray]] = field(default_factory=list)  # (task, name, weight, (T,) scale)
+    last: list[float] = field(default_factory=list)  # per entry of weights: the scale it was last configured with
+    knee_rows: list[dict[str, float]] = field(default_factory=list)  # first pass: the knee task's joints per frame
 
 
 def _collision_pairs(spec: RobotSpec) -> list[tuple[str, ...]]:
@@ -636,8 +670,11 @@ def _collision_pairs(spec: RobotSpec) -> list[tuple[str, ...]]:
     return pairs
 
 
-def _quat_mat(q: np.ndarray) -> np.ndarray:
-    out = np.empty(9)
-    mujoco.mju_quat2Mat(out, q)
-    return out.reshape(3, 3)
-
+def _quat_mats(quats: np.ndarray) -> np.ndarray:
+    """Rotation matrices (T, 3, 3) of quaternions (T, 4) wxyz (MuJoCo's own conversion, row by row)."""
+    q = np.ascontiguousarray(quats, dtype=float)
+    out = np.empty((len(q), 9))
+    quat2mat = mujoco.mju_quat2Mat
+    for o, x in zip(out, q):
+        quat2mat(o, x)
+    return out.reshape(-1, 3, 3)
