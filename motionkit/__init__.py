@@ -20,3 +20,25 @@ __version__ = "0.1.0"
 if _sys.platform.startswith("linux") and "MUJOCO_GL" not in _os.environ and not (
         _os.environ.get("DISPLAY") or _os.environ.get("WAYLAND_DISPLAY")):
     _os.environ["MUJOCO_GL"] = "egl"
+
+
+def import_mujoco_headless() -> None:
+    """Import MuJoCo without an OpenGL backend, for a process that renders nothing (``motionkit retarget``
+    and its worker processes).
+
+    MuJoCo imports its backend (PyOpenGL with EGL, or GLFW) when it is first imported: a tenth of a
+    retarget process's start. A no-op when MuJoCo is imported already. The environment is left as it was,
+    so child processes choose their backend as before; in this process, rendering afterwards fails
+    (``mujoco.GLContext`` is missing; trainer.evaluation.render says so).
+    """
+    if "mujoco" in _sys.modules:
+        return
+    before = _os.environ.get("MUJOCO_GL")
+    _os.environ["MUJOCO_GL"] = "disable"
+    try:
+        import mujoco  # noqa: F401
+    finally:
+        if before is None:
+            del _os.environ["MUJOCO_GL"]
+        else:
+            _os.environ["MUJOCO_GL"] = before

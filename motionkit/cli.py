@@ -37,6 +37,9 @@ def _stdout_console():
 
 
 def cmd_retarget(args: argparse.Namespace) -> int:
+    from motionkit import import_mujoco_headless
+
+    import_mujoco_headless()  # retarget renders nothing: skip MuJoCo's OpenGL backend
     from rich.console import Console
     from rich.table import Table
     from rich.text import Text
@@ -59,10 +62,9 @@ def cmd_retarget(args: argparse.Namespace) -> int:
         return 1
     if args.fps is not None:
         rate = f"{args.fps:g} Hz"
-    else:  # each robot's control rate
-        from motionkit.robot import RobotSpec
-
-        rate = "/".join(f"{x:g}" for x in sorted({RobotSpec.load(r.job.robot).control_rate for r in results})) + " Hz"
+    else:  # each robot's control rate (the specs the jobs loaded, not loaded again per clip)
+        rate = "/".join(f"{x:g}" for x in sorted({batch.robot_spec(r).control_rate for r in
+                                                  dict.fromkeys(r.job.robot for r in results)})) + " Hz"
     table = Table(title=f"retarget ({args.solver}, {rate})")
     columns = ["robot", "clip", "status", "frames", "frames/s", "worst IK res. [m]", "worst penetr. [m]",
                "worst constr."] + (["quality"] if args.validate else [])

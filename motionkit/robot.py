@@ -12,6 +12,7 @@ import os
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any, Literal
 
 import mujoco
@@ -388,13 +389,13 @@ class RobotSpec:
     @cached_property
     def model(self) -> mujoco.MjModel:
         """The robot model alone (no IK sites), as written in the MJCF (compiled once, then read
-        from the model cache, see :func:`_cached_model`)."""
-        return _cached_model(self, "model", lambda: mujoco.MjModel.from_xml_path(str(self.model_file)))
+        from the model cache, see :func:`cached_model`)."""
+        return cached_model(self, "model", lambda: mujoco.MjModel.from_xml_path(str(self.model_file)))
 
     @cached_property
     def ik_model(self) -> mujoco.MjModel:
         """The robot model with one site per IK target (see :class:`IKTarget`)."""
-        return _cached_model(self, "ik", lambda: self.build_spec(with_targets=True).compile())
+        return cached_model(self, "ik", lambda: self.build_spec(with_targets=True).compile())
 
     def _target_site_frames(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Site pose in its body frame per target: position = offset (feet: sole centre),
@@ -518,8 +519,11 @@ def _model_cache_dir() -> Path | None:
     return base / "models"
 
 
-def _cached_model(spec: "RobotSpec", kind: str, build) -> mujoco.MjModel:
+def cached_model(spec: "RobotSpec", kind: str, build: Callable[[], mujoco.MjModel]) -> mujoco.MjModel:
     """``build()``'s model, compiled once and then read back from a binary MJB file.
+
+    ``kind`` names what ``build`` makes of the robot's files ("model", "ik", ...): the key holds it, not the
+    code of ``build``, so a change to what a kind's build adds needs a new kind name.
 
     Compiling a robot's MJCF decodes its meshes (G1: 0.3-0.4 s, most of a retarget process's
     fixed cost); a saved model loads in a tenth of that. The file is keyed by the MuJoCo version,

@@ -1,4 +1,4 @@
-"""The compiled-model cache (motionkit.robot._cached_model): same model, faster, and never stale."""
+"""The compiled-model cache (motionkit.robot.cached_model): same model, faster, and never stale."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ def _copy_robot(tmp_path, name="bhl"):
     return root
 
 
-def test_cached_model_equals_compiled_and_follows_edits(tmp_path, monkeypatch):
+def testcached_model_equals_compiled_and_follows_edits(tmp_path, monkeypatch):
     root = _copy_robot(tmp_path)
     monkeypatch.setenv("MOTIONKIT_ROBOTS", str(root))
     monkeypatch.setenv("MOTIONKIT_CACHE", str(tmp_path / "cache"))

@@ -11,7 +11,7 @@ import numpy as np
 
 from motionkit.clip import RobotClip
 from motionkit.errors import SchemaError
-from motionkit.robot import RobotSpec
+from motionkit.robot import RobotSpec, cached_model
 
 SIDES = ("left", "right")
 
@@ -32,17 +32,28 @@ class _Context:
 _CONTEXTS: dict[int, tuple[RobotSpec, _Context]] = {}
 
 
+def _floor_model(spec: RobotSpec) -> mujoco.MjModel:
+    """The IK model (one site per IK target) with the floor plane ``FLOOR_GEOM`` at z = 0, compiled once and
+    then read from the model cache (:func:`motionkit.robot.cached_model`; compiling G1's meshes takes 0.3-0.5 s,
+    the first clip of every `motionkit retarget` process paid it for its collision check)."""
+
+    def build() -> mujoco.MjModel:
+        ms = spec.build_spec(with_targets=True)
+        allbits = 0x7FFFFFFF
+        ms.worldbody.add_geom(
+            name=FLOOR_GEOM, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 1.0],
+            contype=allbits, conaffinity=allbits, group=5,
+        )
+        return ms.compile()
+
+    return cached_model(spec, "quality-floor", build)
+
+
 def _context(spec: RobotSpec) -> _Context:
     hit = _CONTEXTS.get(id(spec))
     if hit is not None and hit[0] is spec:
         return hit[1]
-    ms = spec.build_spec(with_targets=True)
-    allbits = 0x7FFFFFFF
-    ms.worldbody.add_geom(
-        name=FLOOR_GEOM, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 1.0],
-        contype=allbits, conaffinity=allbits, group=5,
-    )
-    m = ms.compile()
+    m = _floor_model(spec)
     floor = m.geom(FLOOR_GEOM).id
     excluded = set()
     for b in range(1, m.nbody):

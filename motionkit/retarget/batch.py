@@ -13,12 +13,17 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from motionkit.errors import MotionkitError
 from motionkit.manifest import Manifest
+
+if TYPE_CHECKING:
+    from motionkit.robot import RobotSpec
 
 
 @dataclass(frozen=True)
@@ -97,7 +102,17 @@ def plan(
     return jobs
 
 
-_SPECS: dict = {}  # robot name -> RobotSpec, loaded once per process (see run_job)
+_SPECS: dict[str, RobotSpec] = {}  # robot name -> RobotSpec, loaded once per process (see robot_spec)
+
+
+def robot_spec(name: str) -> RobotSpec:
+    """The :class:`~motionkit.robot.RobotSpec` of robot ``name``, loaded once per process (with its compiled
+    models) and shared by every job for that robot."""
+    from motionkit.robot import RobotSpec
+
+    if name not in _SPECS:
+        _SPECS[name] = RobotSpec.load(name)
+    return _SPECS[name]
 
 
 def run_job(job: Job, solver: str, fps: float | None, force: bool, options: dict | None = None, validate: bool = False,
@@ -106,7 +121,6 @@ def run_job(job: Job, solver: str, fps: float | None, force: bool, options: dict
     from motionkit.clip import read_clip, write_clip
     from motionkit.errors import DiskFullError, OutputExistsError, SchemaError
     from motionkit.retarget.pipeline import retarget_clip
-    from motionkit.robot import RobotSpec
 
     if job.out.exists() and not force:
         try:  # an output cut short (kill, full disk, copy) or damaged is redone, a good one kept
@@ -117,9 +131,7 @@ def run_job(job: Job, solver: str, fps: float | None, force: bool, options: dict
     else:
         redone = ""
     try:
-        if job.robot not in _SPECS:  # one spec (and compiled model) per robot and process
-            _SPECS[job.robot] = RobotSpec.load(job.robot)
-        spec = _SPECS[job.robot]
+        spec = robot_spec(job.robot)  # one spec (and compiled model) per robot and process
         clip, stats = retarget_clip(
             job.bvh, spec, solver=solver, fps=fps, skeleton=job.skeleton, frames=job.frames,
             clip_name=job.clip, skill=job.skill, progress=progress, solver_options=options,
@@ -160,21 +172,44 @@ def _worker(args: tuple[Job, str, float | None, bool, dict | None, bool]) -> Job
         return JobResult(job, "failed", error=f"{job.bvh}: internal error: {e.__class__.__name__}: {e}")
 
 
+class _NoBar:
+    """The progress bar :func:`run` uses off a terminal: the calls it makes, doing nothing."""
+
+    def add_task(self, description: str, total: int) -> int:
+        return 0
+
+    def update(self, task: int, description: str) -> None:
+        pass
+
+    def advance(self, task: int) -> None:
+        pass
+
+
+@contextmanager
+def _progress_bar(console) -> Iterator:
+    """A rich progress bar on ``console``, transient, and only on a terminal: the bar shows while clips run
+    and leaves nothing behind, so that a bad input ends in its one error line. Off a terminal a
+    :class:`_NoBar` (rich.progress is not imported for nothing)."""
+    if not console.is_terminal:
+        yield _NoBar()
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    with Progress(*columns, console=console, transient=True) as bar:
+        yield bar
+
+
 def run(jobs: list[Job], solver: str = "mink", fps: float | None = None, force: bool = False, workers: int = 1,
         console=None, options: dict | None = None, validate: bool = False) -> list[JobResult]:
     """Run jobs with a rich progress bar; returns one result per job in order. ``fps`` None: each robot's
     control rate (see :func:`motionkit.retarget.pipeline.retarget_clip`)."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
     results: list[JobResult] = []
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
-    # Transient, and only on a terminal: the bar shows while clips run and leaves nothing behind,
-    # so that a bad input ends in its one error line.
     if console is None:
         from rich.console import Console
 
         console = Console(stderr=True)
-    with Progress(*columns, console=console, transient=True, disable=not console.is_terminal) as bar:
+    with _progress_bar(console) as bar:
         task = bar.add_task("retarget", total=len(jobs))
         if workers <= 1:
             for job in jobs:
@@ -184,8 +219,10 @@ def run(jobs: list[Job], solver: str = "mink", fps: float | None = None, force: 
                 if results[-1].status == "disk full":  # every further clip would fail the same way
                     break
         else:
+            from motionkit import import_mujoco_headless
+
             ctx = mp.get_context("spawn")
-            with ctx.Pool(workers) as pool:
+            with ctx.Pool(workers, initializer=import_mujoco_headless) as pool:
                 for res in pool.imap(_worker, [(j, solver, fps, force, options, validate) for j in jobs]):
                     results.append(res)
                     bar.update(task, description=f"{res.job.robot}/{res.job.clip}")

@@ -16,17 +16,33 @@ from motionkit.retarget.solver_common import (  # noqa: F401  (re-exported)
 from motionkit.robot import RobotSpec
 
 
+# The module of each backend (importing it registers it), imported when the backend is first asked for: a
+# placo run does not import mink (with qpsolvers and scipy.sparse, a third of a `motionkit retarget`
+# process's start), a mink run not placo's module and its URDF writer.
+BACKENDS = {
+    "mink": "motionkit.retarget.mink_solver",
+    "placo": "motionkit.retarget.placo_solver",
+    "pybullet": "motionkit.retarget.pybullet_solver",
+}
+
+
+def _import_backend(name: str) -> None:
+    """Import (and so register) the backend ``name``; one whose package is missing stays unregistered."""
+    import importlib
+
+    try:
+        importlib.import_module(BACKENDS[name])
+    except ImportError:
+        if name == "mink":  # a declared dependency: its absence is an installation error
+            raise
+
+
 def make_solver(name: str, spec: RobotSpec, **options: Any) -> Solver:
-    # Importing the backends registers them.
-    from motionkit.retarget import mink_solver  # noqa: F401
-    try:
-        from motionkit.retarget import placo_solver  # noqa: F401
-    except ImportError:
-        pass
-    try:
-        from motionkit.retarget import pybullet_solver  # noqa: F401
-    except ImportError:
-        pass
-    if name not in SOLVERS:
+    """The backend ``name`` for ``spec`` (options as its constructor takes them)."""
+    if name not in SOLVERS and name in BACKENDS:
+        _import_backend(name)
+    if name not in SOLVERS:  # unknown, or its package is missing: name the backends there are
+        for backend in BACKENDS:
+            _import_backend(backend)
         raise MotionkitError(f"unknown solver '{name}' (known: {', '.join(sorted(SOLVERS))})")
     return SOLVERS[name](spec, **options)
