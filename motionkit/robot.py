@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import fnmatch
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from collections.abc import Callable
 from typing import Any, Literal
 
 import mujoco
@@ -338,11 +338,13 @@ class RobotSpec:
         )
 
     def _check_names(self, toml_path: Path) -> None:
+        """Every body and joint robot.toml names is in the MJCF. The names come from the parsed MJCF (an
+        MjSpec: no compile, no model loaded: a process that needs only the IK model loads only that)."""
         if not self.model_file.is_file():
             raise ConfigError(f"model file not found: {self.model_file}", toml_path)
-        m = self.model
-        bodies = {m.body(i).name for i in range(m.nbody)}
-        joints = set(self.joint_names)
+        ms = mujoco.MjSpec.from_file(str(self.model_file))
+        bodies = {b.name for b in ms.bodies}
+        joints = {j.name for j in ms.joints if j.type != mujoco.mjtJoint.mjJNT_FREE}  # as joint_names
         def need_body(b: str, what: str) -> None:
             if b not in bodies:
                 raise ConfigError(f"{what}: no body '{b}' in {self.model_file.name}", toml_path)
@@ -397,6 +399,14 @@ class RobotSpec:
         """The robot model with one site per IK target (see :class:`IKTarget`)."""
         return cached_model(self, "ik", lambda: self.build_spec(with_targets=True).compile())
 
+    @property
+    def _lookup_model(self) -> mujoco.MjModel:
+        """The model the body and joint lookups below read (joint names, actuators, qpos and dof addresses,
+        limits, qpos0): the IK model. It is the robot model plus one site per IK target, with the same bodies,
+        joints and actuators in the same order, so either gives the same answers; retargeting and the quality
+        checks load the IK model anyway, and this way load no second model (31 MB for G1)."""
+        return self.ik_model
+
     def _target_site_frames(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Site pose in its body frame per target: position = offset (feet: sole centre),
         orientation = inverse of the body's world orientation at the nominal pose."""
@@ -429,7 +439,7 @@ class RobotSpec:
     @cached_property
     def joint_names(self) -> tuple[str, ...]:
         """All non-free joints of the model in qpos order."""
-        m = self.model
+        m = self._lookup_model
         return tuple(
             m.joint(i).name for i in range(m.njnt) if m.jnt_type[i] != mujoco.mjtJoint.mjJNT_FREE
         )
@@ -437,7 +447,7 @@ class RobotSpec:
     @cached_property
     def actuated_joints(self) -> tuple[str, ...]:
         """Joints driven by actuators, in actuator order."""
-        m = self.model
+        m = self._lookup_model
         out = []
         for a in range(m.nu):
             if m.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT:
@@ -448,7 +458,7 @@ class RobotSpec:
     @cached_property
     def hinge_joints(self) -> tuple[str, ...]:
         """Joints stored as one qpos entry (hinge and slide), in qpos order: the clip's joint_pos columns."""
-        m = self.model
+        m = self._lookup_model
         return tuple(
             m.joint(i).name
             for i in range(m.njnt)
@@ -456,16 +466,16 @@ class RobotSpec:
         )
 
     def qpos_indices(self, joints: tuple[str, ...] | list[str], model: mujoco.MjModel | None = None) -> np.ndarray:
-        m = self.model if model is None else model
+        m = self._lookup_model if model is None else model
         return np.array([m.jnt_qposadr[m.joint(j).id] for j in joints], dtype=int)
 
     def dof_indices(self, joints: tuple[str, ...] | list[str], model: mujoco.MjModel | None = None) -> np.ndarray:
-        m = self.model if model is None else model
+        m = self._lookup_model if model is None else model
         return np.array([m.jnt_dofadr[m.joint(j).id] for j in joints], dtype=int)
 
     def joint_limits(self, joints: tuple[str, ...] | list[str] | None = None) -> np.ndarray:
         """(J, 2) position limits; +-inf for unlimited joints."""
-        m = self.model
+        m = self._lookup_model
         joints = self.hinge_joints if joints is None else joints
         out = np.empty((len(joints), 2))
         for k, j in enumerate(joints):
@@ -483,7 +493,7 @@ class RobotSpec:
 
     def nominal_qpos(self, model: mujoco.MjModel | None = None) -> np.ndarray:
         """Full qpos at the nominal pose: root at (0, 0, root_height), upright, joints as listed."""
-        m = self.model if model is None else model
+        m = self._lookup_model if model is None else model
         q = m.qpos0.copy()
         jid = m.body(self.root_body).jntadr[0]
         if jid >= 0 and m.jnt_type[jid] == mujoco.mjtJoint.mjJNT_FREE:

@@ -628,7 +628,8 @@ def _collision_pairs(spec: RobotSpec) -> list[tuple[str, ...]]:
     """``[ik] self_collision_pairs`` as tuples, each checked to be a pair of the model's bodies."""
     assert spec.ik is not None
     pairs = [tuple(p) for p in spec.ik.self_collision_pairs]
-    bodies = {spec.model.body(i).name for i in range(spec.model.nbody)}
+    m = spec.ik_model  # the robot model's bodies (plus sites): the model this backend solves on
+    bodies = {m.body(i).name for i in range(m.nbody)}
     for p in pairs:
         if len(p) != 2 or not set(p) <= bodies:
             raise ConfigError(f"[ik] self_collision_pairs: {list(p)} is not a pair of bodies",
