@@ -26,8 +26,8 @@ def import_mujoco_headless() -> None:
     """Import MuJoCo without an OpenGL backend, for a process that renders nothing (``motionkit retarget``
     and its worker processes).
 
-    MuJoCo imports its backend (PyOpenGL with EGL, or GLFW) when it is first imported: a tenth of a
-    retarget process's start. A no-op when MuJoCo is imported already. The environment is left as it was,
+    MuJoCo imports its backend (PyOpenGL with EGL, or GLFW) when it is first imported: about 0.05 s of CPU
+    time of a retarget process's start. A no-op when MuJoCo is imported already. The environment is left as it was,
     so child processes choose their backend as before; in this process, rendering afterwards fails
     (``mujoco.GLContext`` is missing; trainer.evaluation.render says so).
     """

@@ -62,9 +62,9 @@ def cmd_retarget(args: argparse.Namespace) -> int:
         return 1
     if args.fps is not None:
         rate = f"{args.fps:g} Hz"
-    else:  # each robot's control rate (the specs the jobs loaded, not loaded again per clip)
-        rate = "/".join(f"{x:g}" for x in sorted({batch.robot_spec(r).control_rate for r in
-                                                  dict.fromkeys(r.job.robot for r in results)})) + " Hz"
+    else:  # each robot's control rate, from the specs the jobs loaded (not loaded again per clip)
+        names = dict.fromkeys(r.job.robot for r in results)
+        rate = "/".join(f"{x:g}" for x in sorted({batch.robot_spec(n).control_rate for n in names})) + " Hz"
     table = Table(title=f"retarget ({args.solver}, {rate})")
     columns = ["robot", "clip", "status", "frames", "frames/s", "worst IK res. [m]", "worst penetr. [m]",
                "worst constr."] + (["quality"] if args.validate else [])

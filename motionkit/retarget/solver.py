@@ -17,8 +17,8 @@ from motionkit.robot import RobotSpec
 
 
 # The module of each backend (importing it registers it), imported when the backend is first asked for: a
-# placo run does not import mink (with qpsolvers and scipy.sparse, a third of a `motionkit retarget`
-# process's start), a mink run not placo's module and its URDF writer.
+# placo run does not import mink (with qpsolvers, scipy.sparse and scipy.linalg about 0.3 s of CPU time of a
+# `motionkit retarget` process's start), a mink run not placo's module and its URDF writer.
 BACKENDS = {
     "mink": "motionkit.retarget.mink_solver",
     "placo": "motionkit.retarget.placo_solver",
