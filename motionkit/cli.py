@@ -36,10 +36,24 @@ def _stdout_console():
     return probe if probe.is_terminal else Console(width=160)
 
 
+def _freeze_at_exit() -> None:
+    """At the interpreter's exit, move every object to the garbage collector's permanent generation
+    (``gc.freeze``) first: the collections of Python's shutdown then skip the objects of the imports (mujoco,
+    mink, scipy, h5py: 0.05-0.1 s of CPU time, after the outputs are written and closed). Nothing is left to
+    finalize that matters then; in a process that goes on (a test calling :func:`main`) nothing happens until
+    it exits."""
+    import atexit
+    import gc
+
+    atexit.unregister(gc.freeze)  # once, however often main runs in a process
+    atexit.register(gc.freeze)
+
+
 def cmd_retarget(args: argparse.Namespace) -> int:
     from motionkit import import_mujoco_headless
 
     import_mujoco_headless()  # retarget renders nothing: skip MuJoCo's OpenGL backend
+    _freeze_at_exit()
     from rich.console import Console
     from rich.table import Table
     from rich.text import Text
