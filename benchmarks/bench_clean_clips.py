@@ -1,6 +1,6 @@
 """Issue 13 side by side: what must hold while the clips get clean, and the end-to-end cost.
 
-    .venv/bin/python -m benchmarks.bench_clean_clips [--repeats 3] [--label after] [--out FILE]
+    .venv/bin/python -m benchmarks.bench_clean_clips [--repeats 3] [--label after] [--out FILE] [--startup-only]
 
 Run it on two trees to compare them (``PYTHONPATH=/path/to/other/tree`` makes
 that tree's ``motionkit`` the one imported; this file only uses APIs both have):
@@ -13,19 +13,25 @@ that tree's ``motionkit`` the one imported; this file only uses APIs both have):
   post-processing; best of ``repeats``), mean foot target error, worst foot
   penetration, worst closed-chain residual, joint-limit violations of the
   final clip;
-* fixed cost of a process: wall time of ``motionkit retarget`` on the 68-frame
-  SFU walk for G1 minus the in-loop time it reports, and the same for the
-  batch of the 15 shipped clips for G1 with ``--workers 1`` (per clip, and the
-  batch's frames/s against the in-loop frames/s).
+* the end-to-end figures (issue 13 item 5), in CPU time (user+sys) and wall
+  time, medians over ``repeats`` processes run under benchmarks/startup_probe.py
+  (which splits a process's time into the pipeline's timed sections and the
+  rest): the fixed cost of a ``motionkit retarget`` process on the 68-frame SFU
+  walk for G1 (all it spends outside the timed section, interpreter start
+  included; goal < 0.5 s), the cost per further clip of the batch of the 15
+  shipped clips for G1 with ``--workers 1`` (goal < 0.1 s), and that batch's
+  end-to-end frames/s against its in-loop frames/s (goal >= 60 %).
+  ``--startup-only`` runs these alone.
 
-The machine is shared: check ``uptime`` first and say so when it is loaded.
+The machine is shared: check ``uptime`` first and say so when it is loaded (the CPU figures move less
+with the load than the wall ones). Byte-compile the tree first (``python -m compileall motionkit``) when
+the environment sets PYTHONDONTWRITEBYTECODE: otherwise every process compiles motionkit from source.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import re
 import subprocess
 import sys
 import tempfile
@@ -64,30 +70,86 @@ def quality(robot: str, solver: str, repeats: int) -> dict:
             "foot_mm": 1e3 * float(np.mean(feet)), "pen_mm": 1e3 * pen, "cres": cres, "viol": viol}
 
 
-def _run(cmd: list[str]) -> tuple[float, str]:
-    t0 = time.perf_counter()
-    p = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "COLUMNS": "200"})
-    if p.returncode != 0:
-        raise RuntimeError(p.stderr)
-    return time.perf_counter() - t0, p.stdout
+PROBE = Path(__file__).resolve().with_name("startup_probe.py")
 
 
-def fixed_cost() -> dict:
+def _probe(args: list[str]) -> dict:
+    """One ``motionkit retarget`` process under benchmarks/startup_probe.py (its JSON: CPU and wall time in
+    the pipeline's timed sections and outside them), with the ``motionkit`` this process imports."""
+    import json
+
+    import motionkit
+
+    root = str(Path(motionkit.__file__).resolve().parent.parent)
+    path = os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))
+    env = {**os.environ, "COLUMNS": "200", "PYTHONPATH": path}
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        t0 = time.perf_counter()
+        p = subprocess.Popen([sys.executable, str(PROBE), "--", "retarget", *args], stdout=out, stderr=err, env=env)
+        _, status, usage = os.wait4(p.pid, 0)  # the child's own CPU time, its exit included
+        wall = time.perf_counter() - t0
+        p.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        err.seek(0)
+        if p.returncode != 0:
+            raise RuntimeError(err.read())
+        res = json.loads(out.read().strip().splitlines()[-1])
+    # the whole process as its parent sees it (start and exit included), not the probe's own totals
+    res["cpu_total_s"], res["wall_total_s"] = usage.ru_utime + usage.ru_stime, wall
+    for t in ("cpu", "wall"):
+        res[f"{t}_outside_s"] = res[f"{t}_total_s"] - res[f"{t}_loop_s"]  # per process, before the median
+    return res
+
+
+def _median_run(args: list[str], repeats: int) -> dict:
+    """Per figure, the median over ``repeats`` processes (and each figure's range, as ``<name>_range``)."""
+    runs = [_probe(args) for _ in range(repeats)]
+    out: dict = {}
+    for k in runs[0]:
+        v = [r[k] for r in runs]
+        out[k] = float(np.median(v))
+        out[k + "_range"] = (min(v), max(v))
+    return out
+
+
+def fixed_cost(repeats: int = 3) -> dict:
+    """The goal's three end-to-end figures (issue 13 item 5), in CPU time (user+sys) and wall time: the fixed
+    cost of one ``motionkit retarget`` process for G1 on the SFU walk (all it spends outside the pipeline's
+    timed sections: start-up, imports, model loads, BVH parse and targets, writing, the table), the cost per
+    further clip of the 15-clip batch with ``--workers 1`` outside those sections, and the batch's end-to-end
+    frames/s against its in-loop frames/s. Medians over ``repeats`` processes each."""
     from motionkit.paths import raw_mocap_dir
 
-    exe = [sys.executable, "-m", "motionkit.cli", "retarget"]
-    out = {}
     with tempfile.TemporaryDirectory() as tmp:
-        wall, text = _run(exe + [str(raw_mocap_dir() / CLIPS[0]), "--robot", "g1", "--out", tmp, "--force"])
-        m = re.search(r"(\d+) clips, (\d+) frames, (\d+) frames/s per worker", text)
-        frames, rate = int(m.group(2)), float(m.group(3))  # throughput (frames/s), not a frame rate
-        out["single_wall_s"], out["single_loop_s"] = wall, frames / rate
-        wall, text = _run(exe + [str(raw_mocap_dir()), "--robot", "g1", "--out", tmp, "--force", "--workers", "1"])
-        m = re.search(r"(\d+) clips, (\d+) frames, (\d+) frames/s per worker", text)
-        n, frames, rate = int(m.group(1)), int(m.group(2)), float(m.group(3))
-        out.update(batch_clips=n, batch_frames=frames, batch_wall_s=wall, batch_loop_s=frames / rate,
-                   batch_loop_frames_per_s=rate, batch_frames_per_s=frames / wall)
+        single = _median_run([str(raw_mocap_dir() / CLIPS[0]), "--robot", "g1", "--out", tmp, "--force"], repeats)
+        batch = _median_run([str(raw_mocap_dir()), "--robot", "g1", "--out", tmp, "--force", "--workers", "1"],
+                            repeats)
+    out = {"single": single, "batch": batch, "clips": int(batch["clips"]), "frames": int(batch["frames"])}
+    for t in ("cpu", "wall"):
+        fixed = single[f"{t}_outside_s"]
+        out[f"{t}_fixed_s"] = fixed
+        out[f"{t}_before_s"] = single[f"{t}_first_s"]
+        out[f"{t}_per_clip_s"] = (batch[f"{t}_outside_s"] - fixed) / max(out["clips"] - 1, 1)
+        out[f"{t}_batch_fps"] = out["frames"] / batch[f"{t}_total_s"]
+        out[f"{t}_loop_fps"] = out["frames"] / batch[f"{t}_loop_s"]
     return out
+
+
+def _fixed_cost_lines(fc: dict) -> list[str]:
+    """The markdown lines of :func:`fixed_cost`'s figures, against the goal's (fixed < 0.5 s, per clip < 0.1 s,
+    batch >= 60 % of in-loop)."""
+    lines = []
+    for t, what in (("cpu", "CPU (user+sys)"), ("wall", "wall")):
+        rng = fc["single"][f"{t}_outside_s_range"]
+        lines += [f"- {what}, one process, G1, SFU walk ({CLIPS[0]}): {fc['single'][f'{t}_total_s']:.2f} s, "
+                  f"{fc['single'][f'{t}_loop_s']:.2f} s in loop: fixed cost {fc[f'{t}_fixed_s']:.2f} s "
+                  f"({rng[0]:.2f}-{rng[1]:.2f}; goal < 0.5), of which {fc[f'{t}_before_s']:.2f} s before the "
+                  "first solve",
+                  f"- {what}, batch, G1, {fc['clips']} shipped clips, --workers 1: {fc['batch'][f'{t}_total_s']:.2f} s "
+                  f"for {fc['frames']} frames = {fc[f'{t}_batch_fps']:.0f} frames/s end to end against "
+                  f"{fc[f'{t}_loop_fps']:.0f} in loop ({100 * fc[f'{t}_batch_fps'] / fc[f'{t}_loop_fps']:.0f} %, goal "
+                  f">= 60); per further clip {fc[f'{t}_per_clip_s']:.3f} s outside the loop (goal < 0.1)"]
+    return lines
 
 
 def main() -> None:
@@ -96,27 +158,22 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--label", default="")
     ap.add_argument("--out", default=None, help="append the markdown here")
+    ap.add_argument("--startup-only", action="store_true", help="only the end-to-end figures (no quality table)")
     args = ap.parse_args()
     import motionkit
 
     load = os.getloadavg()[0]
-    rows = [quality(r, "mink", args.repeats) for r in args.robots.split(",")]
-    rows.append(quality("g1", "placo", args.repeats))
-    fc = fixed_cost()
-    lines = [f"### {args.label or Path(motionkit.__file__).parent.parent} (load average {load:.1f} at the start)", "",
-             "| robot | solver | frames | frames/s in loop | mean foot err [mm] | worst penetr. [mm] | "
-             "worst constr. | limit violations |", "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['robot']} | {r['solver']} | {r['frames']} | {r['frames_per_s']:.0f} | {r['foot_mm']:.1f} | "
-                     f"{r['pen_mm']:.1f} | {r['cres']:.1e} | {r['viol']} |")
-    single_fixed = fc["single_wall_s"] - fc["single_loop_s"]
-    per_clip = (fc["batch_wall_s"] - fc["batch_loop_s"] - single_fixed) / max(fc["batch_clips"] - 1, 1)
-    lines += ["", f"- one process, G1, SFU walk ({CLIPS[0]}): {fc['single_wall_s']:.2f} s wall, "
-                  f"{fc['single_loop_s']:.2f} s in loop: fixed cost {single_fixed:.2f} s",
-              f"- batch, G1, {fc['batch_clips']} shipped clips, --workers 1: {fc['batch_wall_s']:.2f} s wall for "
-              f"{fc['batch_frames']} frames = {fc['batch_frames_per_s']:.0f} frames/s end to end against "
-              f"{fc['batch_loop_frames_per_s']:.0f} in loop ({100 * fc['batch_frames_per_s'] / fc['batch_loop_frames_per_s']:.0f} %); "
-              f"per further clip {per_clip:.3f} s outside the loop", ""]
+    lines = [f"### {args.label or Path(motionkit.__file__).parent.parent} (load average {load:.1f} at the start)", ""]
+    if not args.startup_only:
+        rows = [quality(r, "mink", args.repeats) for r in args.robots.split(",")]
+        rows.append(quality("g1", "placo", args.repeats))
+        lines += ["| robot | solver | frames | frames/s in loop | mean foot err [mm] | worst penetr. [mm] | "
+                  "worst constr. | limit violations |", "|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            lines.append(f"| {r['robot']} | {r['solver']} | {r['frames']} | {r['frames_per_s']:.0f} | "
+                         f"{r['foot_mm']:.1f} | {r['pen_mm']:.1f} | {r['cres']:.1e} | {r['viol']} |")
+        lines.append("")
+    lines += _fixed_cost_lines(fixed_cost(args.repeats)) + [""]
     text = "\n".join(lines)
     print(text)
     if args.out:
