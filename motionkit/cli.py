@@ -36,7 +36,24 @@ def _stdout_console():
     return probe if probe.is_terminal else Console(width=160)
 
 
+def _freeze_at_exit() -> None:
+    """At the interpreter's exit, move every object to the garbage collector's permanent generation
+    (``gc.freeze``) first: the collections of Python's shutdown then skip the objects of the imports (mujoco,
+    mink, scipy, h5py: 0.05-0.1 s of CPU time, after the outputs are written and closed). Nothing is left to
+    finalize that matters then; in a process that goes on (a test calling :func:`main`) nothing happens until
+    it exits."""
+    import atexit
+    import gc
+
+    atexit.unregister(gc.freeze)  # once, however often main runs in a process
+    atexit.register(gc.freeze)
+
+
 def cmd_retarget(args: argparse.Namespace) -> int:
+    from motionkit import import_mujoco_headless
+
+    import_mujoco_headless()  # retarget renders nothing: skip MuJoCo's OpenGL backend
+    _freeze_at_exit()
     from rich.console import Console
     from rich.table import Table
     from rich.text import Text
@@ -59,10 +76,9 @@ def cmd_retarget(args: argparse.Namespace) -> int:
         return 1
     if args.fps is not None:
         rate = f"{args.fps:g} Hz"
-    else:  # each robot's control rate
-        from motionkit.robot import RobotSpec
-
-        rate = "/".join(f"{x:g}" for x in sorted({RobotSpec.load(r.job.robot).control_rate for r in results})) + " Hz"
+    else:  # each robot's control rate, from the specs the jobs loaded (not loaded again per clip)
+        names = dict.fromkeys(r.job.robot for r in results)
+        rate = "/".join(f"{x:g}" for x in sorted({batch.robot_spec(n).control_rate for n in names})) + " Hz"
     table = Table(title=f"retarget ({args.solver}, {rate})")
     columns = ["robot", "clip", "status", "frames", "frames/s", "worst IK res. [m]", "worst penetr. [m]",
                "worst constr."] + (["quality"] if args.validate else [])
