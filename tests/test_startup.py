@@ -41,10 +41,15 @@ def _probe(*args: str, tmp_path) -> dict:
 
 
 def test_mink_retarget_loads_no_gl_no_placo_no_progress_bar(tmp_path):
-    out = _probe(str(raw_mocap_dir() / "sfu" / "0005_Walking001.bvh"), "--robot", "bhl", tmp_path=tmp_path)
+    clip = str(raw_mocap_dir() / "sfu" / "0005_Walking001.bvh")
+    # the first process may compile (a cold model cache, as on a fresh clone: the IK model is built from the
+    # robot model); a second one reads the cache
+    cold = _probe(clip, "--robot", "bhl", tmp_path=tmp_path)
+    assert cold["rc"] == 0 and set(cold["models"]) <= {"ik_model", "model"}
+    out = _probe(clip, "--robot", "bhl", tmp_path=tmp_path)
     assert out["rc"] == 0 and out["gl_kept"]  # the environment is left as it was (child processes)
     assert out["loaded"] == ["mink", "motionkit.retarget.mink_solver"]
-    assert out["models"] == ["ik_model"]  # the robot model alone is not loaded
+    assert out["models"] == ["ik_model"]  # the robot model alone is not loaded once the cache is warm
 
 
 def test_unknown_solver_still_names_every_backend():
@@ -89,6 +94,7 @@ def test_lookups_read_the_ik_model_and_agree_with_the_robot_model(robot):
     model gives the same answers."""
     from motionkit.robot import RobotSpec
 
+    RobotSpec.load(robot).ik_model  # a cold model cache (a fresh clone) builds the IK model from the robot model
     spec = RobotSpec.load(robot)
     assert "model" not in spec.__dict__  # loading checks names on the parsed MJCF, compiles nothing
     looked_up = (spec.joint_names, spec.actuated_joints, spec.hinge_joints, spec.joint_limits(),
