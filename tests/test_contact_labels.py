@@ -231,3 +231,29 @@ def test_replant_plants_the_landing_foot_of_a_short_run_contact(monkeypatch):
     rep0 = evaluate_clip(before, spec)
     assert "replanted" not in before.solver_settings
     assert not rep0.checks["skating"] and max(rep0.skating_p95.values()) > 0.11
+
+
+def test_replant_again_while_a_foot_still_slides(monkeypatch):
+    """BHL on the Bandai normal run 001 read through the second skeleton map (benchmarks/heldout), knee_weight
+    0.4: after one re-plant its right foot, landing on a two-frame contact, still slides at 0.12 m/s (skating p95
+    0.112, failing); a second round, re-planted from the feet the first reached, holds it."""
+    from pathlib import Path
+
+    from motionkit.paths import PROJECT_ROOT, raw_mocap_dir
+    from motionkit.quality import evaluate_clip
+    from motionkit.retarget import pipeline
+    from motionkit.robot import RobotSpec
+
+    bvh = raw_mocap_dir() / "bandai" / "dataset-2_run_normal_001.bvh"
+    skeleton = str(Path(PROJECT_ROOT) / "benchmarks" / "heldout" / "bandai_acme.toml")
+    spec = RobotSpec.load("bhl")
+    assert spec.ik.knee_weight == pytest.approx(0.4)
+    clip, _ = pipeline.retarget_clip(bvh, spec, skeleton=skeleton, skill="run")
+    rep = evaluate_clip(clip, spec)
+    assert rep.passed, rep.reasons
+    assert clip.solver_settings.get("replant_rounds", 1) >= 2
+    monkeypatch.setattr(pipeline, "REPLANT_ROUNDS", 1)
+    once, _ = pipeline.retarget_clip(bvh, spec, skeleton=skeleton, skill="run")
+    rep1 = evaluate_clip(once, spec)
+    assert once.solver_settings.get("replanted") is True and "replant_rounds" not in once.solver_settings
+    assert not rep1.checks["skating"] and max(rep1.skating_p95.values()) > 0.10

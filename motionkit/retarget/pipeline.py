@@ -479,9 +479,9 @@ def _replant(spec: RobotSpec, planted: Targets, second: np.ndarray) -> Targets |
 def refine(spec: RobotSpec, backend, targets: Targets, first: SolveResult) -> SolveResult:
     """Second pass of the two-pass smoothing ([ik] smooth_hz, refine_weight): low-pass the
     first pass's joints and re-solve from them. Backends without a ``reference`` solve
-    keep their first pass. A clip whose feet then slide over the human's contact is solved once
-    more from the same reference with its planted feet re-planted (:func:`_replant`); its settings
-    record ``replanted``."""
+    keep their first pass. A clip whose feet then slide over the human's contact is solved again
+    from the same reference with its planted feet re-planted (:func:`_replant`), up to REPLANT_ROUNDS
+    times while a foot still slides; its settings record ``replanted`` (and ``replant_rounds`` when more than one)."""
     import inspect
 
     hz = spec.ik.smooth_hz if spec.ik is not None else 0.0
@@ -508,14 +508,25 @@ def refine(spec: RobotSpec, backend, targets: Targets, first: SolveResult) -> So
         targets = _pivot_correction(spec, planted, first.qpos)
     second = backend.solve(targets, reference=ref)
     replant = _replant(spec, planted, second.qpos) if targets.sole_height else None
-    if replant is not None:
+    rounds = 0
+    while replant is not None and rounds < REPLANT_ROUNDS:
+        # each round re-plants from the feet the last solve reached: a landing foot the first round left
+        # turning (a run's two-frame contact) is held where it stands after it
         second = backend.solve(replant, reference=ref)
+        rounds += 1
+        replant = _replant(spec, planted, second.qpos) if rounds < REPLANT_ROUNDS else None
     second.settings = {**first.settings, **second.settings, "passes": 2}
-    if replant is not None:
+    if rounds:
         second.settings["replanted"] = True
+    if rounds > 1:
+        second.settings["replant_rounds"] = rounds
     return second
 
 
+# at most this many re-plant solves a clip (refine): one left BHL's landing foot on the held-out run_normal_001
+# (second skeleton map, knee_weight 0.3) sliding at 0.116 m/s over its two-frame contact; a second, from the
+# feet the first reached, holds it (docs/quality.md, "BHL knee range")
+REPLANT_ROUNDS = 3
 # m: a clip whose [ik] self_collision_pairs penetrate deeper than this after the first solve is
 # solved again with collision avoidance (see retarget_clip)
 COLLISION_REPAIR_DEPTH = 0.001
