@@ -2,10 +2,10 @@
 
 import sys
 
-from benchmarks import bench_env, bench_fit, bench_loader, bench_retarget, bench_solvers
+from benchmarks import bench_bvh, bench_env, bench_fit, bench_loader, bench_retarget, bench_solvers
 
 if __name__ == "__main__":
-    for bench in (bench_retarget, bench_solvers, bench_loader, bench_env, bench_fit):
+    for bench in (bench_bvh, bench_retarget, bench_solvers, bench_loader, bench_env, bench_fit):
         print(f"\n== {bench.__name__}", flush=True)
         sys.argv = [bench.__name__]
         bench.main()

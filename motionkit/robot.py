@@ -284,7 +284,7 @@ class RobotSpec:
         p = Path(name_or_path)
         if p.suffix == ".toml":
             toml_path = p
-        elif p.is_dir():
+        elif (p / "robot.toml").is_file():  # a robot folder; a folder without one (say ./g1/ of outputs) is a name
             toml_path = p / "robot.toml"
         else:
             toml_path = paths.robots_dir() / str(name_or_path) / "robot.toml"
@@ -292,6 +292,7 @@ class RobotSpec:
             raise ConfigError(
                 f"unknown robot '{name_or_path}' (known: {', '.join(available()) or 'none'})", toml_path
             )
+        toml_path = toml_path.absolute()  # the spec's paths stay valid when the working directory changes
         raw = read_toml(toml_path)
         spec = cls._from_dict(raw, toml_path)
         spec._check_names(toml_path)
@@ -535,25 +536,29 @@ def cached_model(spec: "RobotSpec", kind: str, build: Callable[[], mujoco.MjMode
     ``kind`` names what ``build`` makes of the robot's files ("model", "ik", ...): the key holds it, not the
     code of ``build``, so a change to what a kind's build adds needs a new kind name.
 
-    Compiling a robot's MJCF decodes its meshes (G1: 0.3-0.4 s, most of a retarget process's
-    fixed cost); a saved model loads in a tenth of that. The file is keyed by the MuJoCo version,
-    the robot.toml text and the path, size and modification time of every file in the robot's
-    directory, so an edited model or mesh compiles afresh. Without a writable cache directory the
-    model is compiled every time.
+    Compiling a robot's MJCF decodes its meshes (G1: 0.3-0.4 s, most of a retarget process's fixed
+    cost); a saved model loads in a tenth of that. The file is keyed by the MuJoCo version, ``kind``, the
+    model file's name and the relative path and bytes of every file in the robot's directory (G1's 7 MB
+    hash in about 10 ms), so an edited model or mesh compiles afresh while a fresh clone, a worktree or a
+    copied robot folder reuse the entry. The cache keeps the ``_CACHE_KEEP`` most recently used entries
+    of each robot name and kind and deletes older ones when it writes a new one. Without a writable cache
+    directory the model is compiled every time.
     """
     import hashlib
 
     d = _model_cache_dir()
     if d is None:
         return build()
-    h = hashlib.sha256(f"{mujoco.__version__}|{kind}|{spec.model_file.resolve()}".encode())
-    for f in sorted(p for p in spec.directory.rglob("*") if p.is_file()):
-        st = f.stat()
-        h.update(f"{f}|{st.st_size}|{st.st_mtime_ns}".encode())
+    h = hashlib.sha256(f"{mujoco.__version__}|{kind}|{spec.model_file.name}".encode())
+    for f in sorted(p for p in spec.directory.rglob("*") if p.is_file() and "__pycache__" not in p.parts):
+        h.update(f"|{f.relative_to(spec.directory)}|".encode())
+        h.update(f.read_bytes())
     path = d / f"{spec.name}-{kind}-{h.hexdigest()[:20]}.mjb"
     if path.is_file():
         try:
-            return mujoco.MjModel.from_binary_path(str(path))
+            m = mujoco.MjModel.from_binary_path(str(path))
+            os.utime(path)  # marks it used, for the pruning below
+            return m
         except Exception:  # a damaged cache file: compile again and replace it
             pass
     m = build()
@@ -562,9 +567,26 @@ def cached_model(spec: "RobotSpec", kind: str, build: Callable[[], mujoco.MjMode
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         mujoco.mj_saveModel(m, str(tmp), None)
         os.replace(tmp, path)  # atomic: concurrent processes never read half a file
+        _prune_cache(d, f"{spec.name}-{kind}-")
     except OSError:
         pass  # read-only or full: the cache is an optimisation only
     return m
+
+
+_CACHE_KEEP = 3
+"""Entries the model cache keeps per robot name and kind (the most recently used)."""
+
+
+def _prune_cache(d: Path, prefix: str) -> None:
+    """Delete all but the ``_CACHE_KEEP`` most recently used ``prefix*.mjb`` entries of cache folder ``d``."""
+    entries = []
+    for p in d.glob(f"{prefix}*.mjb"):
+        try:
+            entries.append((p.stat().st_mtime, p))
+        except OSError:  # deleted by a concurrent process
+            pass
+    for _, p in sorted(entries, reverse=True)[_CACHE_KEEP:]:
+        p.unlink(missing_ok=True)
 
 
 def available() -> list[str]:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -196,16 +195,16 @@ def test_joint_names_only(tmp_path):
     assert read_bvh_joint_names(write(tmp_path, SYNTH)) == NAMES
 
 
-def test_parse_speed_10k_frames(tmp_path):
+def test_parse_10k_frames(tmp_path):
+    """A long file parses whole (its speed is measured in benchmarks/bench_bvh.py, not here)."""
     header = SFU.read_text().split("MOTION")[0]
     frames = SFU.read_text().splitlines()[149:419]
     body = "\n".join((frames * 38)[:10_000])
     p = write(tmp_path, f"{header}MOTION\nFrames: 10000\nFrame Time: 0.008333\n{body}\n", "big.bvh")
-    t0 = time.perf_counter()
     m = read_bvh(p, scale=0.0254, check_motion=False)  # the repeats jump back to the start: a glitch by design
-    elapsed = time.perf_counter() - t0
     assert m.num_frames == 10_000
-    assert elapsed < 1.0, f"10k-frame parse took {elapsed:.2f} s"
+    assert np.isfinite(m.positions).all()
+    np.testing.assert_allclose(m.positions[270], m.positions[0], atol=1e-9)  # the 38 repeats are the same frames
 
 
 # --------------------------------------------------------------------------- shipped data

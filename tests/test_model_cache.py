@@ -45,3 +45,22 @@ def test_unwritable_cache_still_loads(tmp_path, monkeypatch):
     blocker.write_text("not a directory")
     monkeypatch.setenv("MOTIONKIT_CACHE", str(blocker))  # models/ cannot be created under a file
     assert RobotSpec.load("bhl").ik_model.nq > 0
+
+
+def test_copies_share_an_entry_and_edits_are_pruned(tmp_path, monkeypatch):
+    """The key is the robot folder's content: a copy elsewhere (a fresh clone, a worktree) reads the same
+    entry; each edit makes a new one and only the 3 most recently used of a robot and kind stay."""
+    monkeypatch.setenv("MOTIONKIT_CACHE", str(tmp_path / "cache"))
+    cache = tmp_path / "cache" / "models"
+    for i in range(2):
+        monkeypatch.setenv("MOTIONKIT_ROBOTS", str(_copy_robot(tmp_path / f"copy{i}")))
+        RobotSpec.load("bhl").model
+    assert len(list(cache.glob("bhl-model-*.mjb"))) == 1
+    xml = tmp_path / "copy1" / "robots" / "bhl" / "bhl.xml"
+    text = xml.read_text()
+    masses = []
+    for i in range(5):
+        xml.write_text(text.replace('mass="', f'mass="{i + 1}', 1))
+        masses.append(RobotSpec.load("bhl").model.body_mass.copy())
+    assert len(list(cache.glob("bhl-model-*.mjb"))) == 3
+    assert len({m.tobytes() for m in masses}) == 5  # each edit compiled afresh

@@ -9,6 +9,7 @@ robot.toml mentions must exist in the model.
 from __future__ import annotations
 
 import fnmatch
+import shutil
 import math
 import tomllib
 from pathlib import Path
@@ -16,6 +17,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
+
+from motionkit.robot import RobotSpec
 
 ROBOTS = Path(__file__).resolve().parents[1] / "robots"
 NAMES = ("g1", "bhl", "cassie")
@@ -234,3 +237,17 @@ def test_stands_under_pd_hold(robot):
     assert max_tilt < 10.0
     assert np.abs(d.qvel).max() < 0.05  # came to rest (no contact chatter)
     assert equality_residual(m, d) < 5e-3
+
+
+def test_name_beats_a_folder_of_the_same_name(tmp_path, monkeypatch):
+    """`--out .` leaves a ./g1/ folder of outputs; loading "g1" from there still finds the shipped robot,
+    while a folder that holds a robot.toml is loaded as that robot."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "g1").mkdir()
+    (tmp_path / "g1" / "walk.npz").write_bytes(b"")
+    spec = RobotSpec.load("g1")
+    assert spec.name == "g1" and spec.directory != tmp_path / "g1"
+    own = tmp_path / "mybot"
+    shutil.copytree(RobotSpec.load("bhl").directory, own)
+    assert RobotSpec.load(own).directory == own  # a folder that holds a robot.toml is that robot
+    assert RobotSpec.load("mybot").directory == own  # also by its relative path
