@@ -198,6 +198,27 @@ def test_schedule_transitions(runs, tmp_path, capsys):
     assert "unknown skill 'moonwalk'" in capsys.readouterr().err
 
 
+def test_schedule_on_the_onnx_export_matches_torch(runs, tmp_path, capsys):
+    """`trainer eval --schedule --onnx MODEL` drives the episode by onnxruntime on the export: the same
+    episode as torch's to float32 rounding; a model of another width is refused in one line."""
+    d, (run, _) = runs
+    sched = tmp_path / "s.toml"
+    sched.write_text('duration_s = 2.0\n[[segment]]\ntime = 0.0\nskill = "walk"\nvx = 0.6\n')
+    assert cli(["export", str(run), "--format", "onnx", "--out", str(tmp_path / "p.onnx")]) == 0
+    for name, extra in (("torch", []), ("onnx", ["--onnx", str(tmp_path / "p.onnx")])):
+        assert cli(["eval", str(run), "--schedule", str(sched), "--out", str(tmp_path / name), *extra]) == 0
+    a, b = (json.loads((tmp_path / n / "schedule.json").read_text()) for n in ("torch", "onnx"))
+    assert (a["actor"], b["actor"]) == ("torch", "onnx") and len(a["series"]["t"]) == len(b["series"]["t"]) > 0
+    np.testing.assert_allclose(a["series"]["vx"], b["series"]["vx"], atol=1e-3)
+    assert a["series"]["contact_left"] == b["series"]["contact_left"]
+    (tmp_path / "junk.onnx").write_bytes(b"not a model")
+    capsys.readouterr()
+    assert cli(["eval", str(run), "--schedule", str(sched), "--out", str(tmp_path / "j"),
+                "--onnx", str(tmp_path / "junk.onnx")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "junk.onnx" in err and not (tmp_path / "j" / "schedule.json").exists()
+
+
 def test_gait_metrics_against_constructed_contacts(runs):
     from motionkit.dataset import read_dataset
     from motionkit.quality import gait_statistics

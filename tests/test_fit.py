@@ -396,3 +396,4 @@ def test_ship_from_a_checkpoint_of_the_run(data, tmp_path):
     assert (out / "config.toml").read_text() == (run / "config.toml").read_text()
     assert (out / "curves.png").stat().st_size > 0 and (out / "eval" / "eval.md").is_file()
     assert checkpoint.load(out / "latest.pt")["iteration"] == checkpoint.load(ck)["iteration"]
+    assert (out / "export" / "policy.onnx").stat().st_size > 0 and (out / "export" / "policy.onnx.json").is_file()

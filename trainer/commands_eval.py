@@ -44,6 +44,9 @@ def add_eval_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     e.add_argument("--schedule", default=None, metavar="FILE",
                    help="instead of the metrics: run one episode following a (time, skill, target velocity) "
                         "schedule (TOML, see docs/eval.md) and plot gait, velocity and torques")
+    e.add_argument("--onnx", default=None, metavar="MODEL",
+                   help="with --schedule: take the actions from this ONNX export of the checkpoint (`trainer export`) "
+                        "by onnxruntime instead of torch")
     e.add_argument("--rrd", default=None, metavar="FILE",
                    help="with --schedule: also write a rerun recording of the episode (robot, feet contacts, "
                         "base velocity vs target)")
@@ -58,6 +61,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from trainer.evaluation.evaluate import evaluate
     if args.schedule is not None:
         return _cmd_schedule(args)
+    if args.onnx is not None:
+        raise MotionkitError("--onnx runs a --schedule episode with an exported model")
     if args.rrd is not None:
         raise MotionkitError("--rrd records a --schedule episode (for a policy rollout use `trainer rollout --rrd`)")
     if args.out is None and len(args.checkpoints) > 1:
@@ -83,7 +88,7 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
         raise MotionkitError("--schedule runs one checkpoint")
     out = Path(args.out) if args.out else default_out_dir(args.checkpoints[0])
     res, paths = schedule_outputs(args.checkpoints[0], args.schedule, out, dr=args.dr, seed=args.seed,
-                                  force=args.force, rrd=args.rrd, dataset=args.dataset)
+                                  force=args.force, rrd=args.rrd, dataset=args.dataset, onnx=args.onnx)
     s = res["series"]
     fell = f"fell at {res['fell_at_s']:.2f} s" if res["fell_at_s"] is not None else "no fall"
     print(f"schedule: {len(res['segments'])} segments, {res['duration_s']:g} s, {len(s['t'])} steps recorded, {fell}")

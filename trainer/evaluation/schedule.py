@@ -34,7 +34,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
@@ -96,11 +96,14 @@ def load_schedule(path: str | Path, skill_names: Sequence[str]) -> tuple[list[Se
 @torch.no_grad()
 def run_schedule(policy: LoadedPolicy, segments: Sequence[Segment], duration_s: float | None = None, *,
                  dr: bool = False, seed: int = 0, recorder_out: list | None = None,
-                 dataset: str | Path | None = None) -> dict[str, Any]:
+                 dataset: str | Path | None = None,
+                 act: Callable[[torch.Tensor], torch.Tensor] | None = None) -> dict[str, Any]:
     """One episode following ``segments``; the recorded series (see the module docstring).
 
     ``recorder_out``: a list that receives a :class:`trainer.evaluation.record.RolloutRecorder` of the episode.
-    ``dataset``: the packed dataset of an MT policy's reference clips (default: the checkpoint's)."""
+    ``dataset``: the packed dataset of an MT policy's reference clips (default: the checkpoint's).
+    ``act``: what maps observations to actions (default the checkpoint's mean action; :func:`onnx_actor` runs
+    an exported model instead)."""
     bad = [s.skill for s in segments if policy.skill_names.index(s.skill) not in policy.trained_skills]
     if bad:
         raise MotionkitError(f"the policy was not trained on skills {sorted(set(bad))}", policy.path)
@@ -141,7 +144,7 @@ def run_schedule(policy: LoadedPolicy, segments: Sequence[Segment], duration_s: 
             recorder.sample()  # the state the step starts from, with this step's command
 
     try:
-        for st in policy_steps(env, policy.actor_critic.act_inference, T, command=command):
+        for st in policy_steps(env, act or policy.actor_critic.act_inference, T, command=command):
             k, seg = st.t, segment(st.t)
             if bool(st.dones[0]):
                 fell = (k + 1) * dt
@@ -240,11 +243,34 @@ def plot_schedule(res: dict[str, Any], path: str | Path, force: bool = False) ->
     return path
 
 
+def onnx_actor(policy: LoadedPolicy, model_path: str | Path) -> Callable[[torch.Tensor], torch.Tensor]:
+    """Observations -> actions by onnxruntime on an exported model (``trainer export --format onnx``) of
+    ``policy``; its input width must be the policy's observation width (one-line error otherwise)."""
+    import onnxruntime as ort
+
+    try:
+        sess = ort.InferenceSession(str(model_path), providers=["CPUExecutionProvider"])
+    except Exception as e:  # not a model file, truncated, ...
+        raise MotionkitError(f"not a readable ONNX model ({type(e).__name__})", model_path) from None
+    inp = sess.get_inputs()[0]
+    if inp.shape[-1] != policy.obs_dim:
+        raise MotionkitError(f"the model takes {inp.shape[-1]} observations, the policy {policy.obs_dim}: "
+                             "not an export of this checkpoint", model_path)
+
+    def act(obs: torch.Tensor) -> torch.Tensor:
+        return torch.from_numpy(sess.run(None, {inp.name: obs.float().numpy()})[0])
+
+    return act
+
+
 def schedule_outputs(checkpoint_path: str | Path, schedule_path: str | Path, out_dir: str | Path, *,
                      dr: bool = False, seed: int = 0, force: bool = False,
-                     rrd: str | Path | None = None, dataset: str | Path | None = None) -> tuple[dict[str, Any], list[Path]]:
+                     rrd: str | Path | None = None, dataset: str | Path | None = None,
+                     onnx: str | Path | None = None) -> tuple[dict[str, Any], list[Path]]:
     """Run a schedule file with a checkpoint and write ``schedule.json`` and ``schedule.png`` in ``out_dir``
-    (and, with ``rrd``, a rerun recording of the episode there: one frame per control step run, the state it starts from)."""
+    (and, with ``rrd``, a rerun recording of the episode there: one frame per control step run, the state it
+    starts from). With ``onnx`` (an export of the checkpoint) the actions come from that model by onnxruntime;
+    ``schedule.json`` names the actor (``"actor": "torch"`` or ``"onnx"``)."""
     out_dir = Path(out_dir)
     if not force:
         for name in OUTPUT_FILES:
@@ -256,10 +282,12 @@ def schedule_outputs(checkpoint_path: str | Path, schedule_path: str | Path, out
     torch.set_num_threads(max(1, policy.cfg.train.torch_threads))
     segments, duration = load_schedule(schedule_path, policy.skill_names)
     recorders: list = []
+    act = onnx_actor(policy, onnx) if onnx is not None else None
     res = run_schedule(policy, segments, duration, dr=dr, seed=seed, recorder_out=recorders if rrd else None,
-                       dataset=dataset)
+                       dataset=dataset, act=act)
     with atomic_output(out_dir / "schedule.json", force=force) as tmp:
-        tmp.write_text(json.dumps(_json_safe(res), allow_nan=False) + "\n")
+        saved = {**res, "actor": "onnx" if onnx is not None else "torch"}
+        tmp.write_text(json.dumps(_json_safe(saved), allow_nan=False) + "\n")
     paths = [out_dir / "schedule.json", plot_schedule(res, out_dir / "schedule.png", force=force)]
     if rrd is not None:
         paths.append(recorders[0].write(rrd, label=f"{policy.robot.name}_schedule", force=force))

@@ -14,8 +14,11 @@ The packaged directory is itself a run directory that ``trainer eval``, ``traine
     speeds for ``env.target_vx_mode = "reference"``) and its sha256, name, robot and where it came from.
 ``curves.png``
     the learning curves (``trainer plot``).
+``export/policy.onnx``, ``export/policy.onnx.json``
+    the deployable policy (``trainer export --format onnx``) and its sidecar.
 ``eval/``
-    ``eval.json`` and ``eval.md`` (``trainer eval``), the walk schedule's ``schedule.json`` / ``.png``.
+    ``eval.json`` and ``eval.md`` (``trainer eval``), the walk schedule's ``schedule.json`` / ``.png``, run
+    on ``export/policy.onnx`` by onnxruntime (``"actor": "onnx"``).
 ``rollout.png``, ``rollout.rrd``
     a contact sheet and a rerun recording of a rollout (``trainer rollout --png --rrd``).
 ``README.md``
@@ -37,6 +40,7 @@ from motionkit.errors import MotionkitError
 from motionkit.fileio import atomic_output, sha256_file
 from trainer import checkpoint
 from trainer.checkpoint import atomic_torch_save
+from trainer.export import export_policy
 
 POLICY_KEYS = ("format", "version", "world_size", "iteration", "wall_s", "robot", "dataset", "dataset_name",
                "skill_names", "config", "obs_dim", "value_obs_dim", "action_dim")
@@ -96,10 +100,12 @@ def ship(run: str | Path, out: str | Path, *, dataset: str | Path | None = None,
     from trainer.evaluation.report import render_markdown, write_outputs
     res = evaluate([out], None, episodes=episodes)
     write_outputs(res, out / "eval", force=True)
+    # the deployable model; the schedule runs on it (onnxruntime), as a robot would
+    onnx_path, _ = export_policy(out, "onnx", out / "export" / "policy.onnx", force=True)
     if schedule is not None:
         from trainer.evaluation.schedule import schedule_outputs
 
-        schedule_outputs(out, schedule, out / "eval", force=True)
+        schedule_outputs(out, schedule, out / "eval", force=True, onnx=onnx_path)
     from trainer.fit import rollout_stats
 
     # what `trainer rollout OUT DATASET --envs 1 --steps N [--skill walk] --png --rrd --force` writes
