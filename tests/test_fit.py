@@ -393,7 +393,7 @@ def test_ship_from_a_checkpoint_of_the_run(data, tmp_path):
                  "--out", str(run)]) == 0
     ck = sorted((run / "checkpoints").glob("ckpt_*.pt"))[0]
     out = ship(ck, tmp_path / "shipped", episodes=1, rollout_steps=10)
-    assert (out / "config.toml").read_text() == (run / "config.toml").read_text()
+    assert (out / "config.toml").read_text() == (run / "config.toml").read_text()  # no --resume: one config
     assert (out / "curves.png").stat().st_size > 0 and (out / "eval" / "eval.md").is_file()
     assert checkpoint.load(out / "latest.pt")["iteration"] == checkpoint.load(ck)["iteration"]
     assert (out / "export" / "policy.onnx").stat().st_size > 0 and (out / "export" / "policy.onnx.json").is_file()

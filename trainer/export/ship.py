@@ -8,7 +8,7 @@ The packaged directory is itself a run directory that ``trainer eval``, ``traine
     with their configuration, without optimiser states, the replay buffer or the environments' state;
     ``dataset`` points at the ``dataset.h5`` beside it.
 ``config.toml``
-    the run's configuration (as ``trainer fit`` wrote it).
+    the checkpoint's configuration (what ``trainer fit`` writes as the run's config.toml).
 ``dataset.h5``, ``dataset.json``
     the packed dataset the policy was trained on (reference motions for eval's pose error, reference
     speeds for ``env.target_vx_mode = "reference"``) and its sha256, name, robot and where it came from.
@@ -86,10 +86,12 @@ def ship(run: str | Path, out: str | Path, *, dataset: str | Path | None = None,
         tmp.write_text(json.dumps(meta, indent=1) + "\n")
     atomic_torch_save(policy_only(ck, ds_dst.name), out / "latest.pt")
     run_dir = src.parent.parent if src.parent.name == "checkpoints" else src.parent  # RUN/checkpoints/ckpt_N.pt
-    cfg_src = run_dir / "config.toml"
-    if cfg_src.is_file():
-        with atomic_output(out / "config.toml", force=True) as tmp:
-            shutil.copyfile(cfg_src, tmp)
+    # the checkpoint's own config (the run's config.toml is the last process's: a --resume with other
+    # --iterations rewrites it)
+    from trainer.config import TrainConfig
+
+    with atomic_output(out / "config.toml", force=True) as tmp:
+        tmp.write_text(TrainConfig.from_dict(ck["config"], "checkpoint").to_toml())
     # learning curves, metrics, a rollout
     log = run_dir / "log.jsonl"
     if log.is_file():
