@@ -397,3 +397,37 @@ def test_ship_from_a_checkpoint_of_the_run(data, tmp_path):
     assert (out / "curves.png").stat().st_size > 0 and (out / "eval" / "eval.md").is_file()
     assert checkpoint.load(out / "latest.pt")["iteration"] == checkpoint.load(ck)["iteration"]
     assert (out / "export" / "policy.onnx").stat().st_size > 0 and (out / "export" / "policy.onnx.json").is_file()
+
+
+def test_discriminator_restart_on_a_longer_window_in_one_run(data, tmp_path, capsys):
+    """amp.restart_iteration / amp.restart_history: at that iteration a new discriminator on longer windows; the
+    checkpoints before hold the dataset's window, the ones after the new one (and say so in their config, so
+    rollout and resume rebuild it); a run resumed across the restart equals the uninterrupted one."""
+    ds = str(data / "bhl.h5")
+    restart = [*TINY, "--set", "amp.restart_iteration=2", "--set", "amp.restart_history=5",
+               "--set", "train.checkpoint_every=1", "--set", "train.keep_checkpoints=5"]
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert main(["fit", ds, "--robot", "bhl", *restart, "--iterations", "4", "--out", str(full)]) == 0
+    assert "a new discriminator on 5-step windows (was 3" in capsys.readouterr().out
+    from motionkit.dataset import read_dataset
+
+    src = read_dataset(ds)
+    F, S = src.feature_dim, src.num_skills
+    cks = {n: checkpoint.load(full / "checkpoints" / f"ckpt_{n:07d}.pt") for n in (2, 3, 4)}
+    d_in = {n: ck["amp"]["discriminator"]["trunk.0.weight"].shape[1] for n, ck in cks.items()}
+    assert src.history == 3 and d_in == {2: 3 * F + S, 3: 5 * F + S, 4: 5 * F + S}
+    assert [cks[n]["config"]["amp"]["history"] for n in (2, 3, 4)] == [0, 5, 5]
+    assert checkpoint.load_resume(full)["replay"]["size"] == 2 * 8 * 8  # two rollouts since the restart
+    # resumed from the checkpoint at the restart iteration (before it): the same run
+    assert main(["fit", ds, "--robot", "bhl", *restart, "--iterations", "2", "--out", str(part)]) == 0
+    assert main(["fit", ds, "--robot", "bhl", "--resume", "--iterations", "4", "--out", str(part)]) == 0
+    _, p_full = params(full)
+    _, p_part = params(part)
+    for k in p_full:
+        assert torch.equal(p_full[k], p_part[k]), k
+    # a post-restart run directory works with the tools that rebuild its discriminator
+    assert main(["rollout", str(full), ds, "--envs", "4", "--steps", "12"]) == 0
+    # an --init from a checkpoint past the restart iteration is refused: the restart would never happen
+    assert main(["fit", ds, "--robot", "bhl", *restart, "--init", str(full), "--iterations", "6",
+                 "--out", str(tmp_path / "late")]) == 2
+    assert "would never happen" in capsys.readouterr().err

@@ -262,6 +262,8 @@ def validate(cfg: TrainConfig) -> None:
                               f"not {v!r}")
     if cfg.amp.mismatched_negatives and t.mode != "multi":
         raise ConfigError("amp.mismatched_negatives needs train.mode = 'multi' (a skill-conditioned discriminator)")
+    if min(cfg.amp.history, cfg.amp.restart_iteration, cfg.amp.restart_history) < 0:
+        raise ConfigError("amp.history, amp.restart_iteration and amp.restart_history must be >= 0")
     if t.iterations < 0 or t.checkpoint_every < 1 or t.disc_batch_size < 1:
         raise ConfigError("train.iterations >= 0, train.checkpoint_every >= 1 and train.disc_batch_size >= 1 needed")
     if cfg.ppo.num_steps_per_env < 1:

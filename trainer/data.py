@@ -32,3 +32,15 @@ def load_dataset(path: str | Path, robot: RobotSpec) -> AmpDataset:
         raise SchemaError(f"dataset qpos/qvel widths {ds.qpos.shape[1]}/{ds.qvel.shape[1]} do not match robot "
                           f"{robot.name}'s model ({robot.model.nq}/{robot.model.nv})", p)
     return ds
+
+
+def amp_window(ds: AmpDataset, history: int) -> AmpDataset:
+    """``ds`` with discriminator windows of ``history`` control steps (``amp.history``): ``ds`` itself for 0 or
+    its own packed history, else the windows rebuilt from its feature rows (:meth:`AmpDataset.with_history`;
+    one-line SchemaError when a clip is shorter than the window)."""
+    if history in (0, ds.history):
+        return ds
+    try:
+        return ds.with_history(int(history))
+    except SchemaError as e:
+        raise SchemaError(f"amp.history = {history}: {e.message}", e.path) from None

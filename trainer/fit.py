@@ -62,7 +62,7 @@ from trainer import checkpoint
 from trainer.algorithms import distributed
 from trainer.algorithms.amp import AMPTrainer
 from trainer.config import TrainConfig
-from trainer.data import load_dataset
+from trainer.data import amp_window, load_dataset
 from trainer.algorithms.distributed import DistContext
 from trainer.env import LocomotionEnv, PhysicsError
 from trainer.evaluation.rollout import policy_steps
@@ -131,6 +131,7 @@ class Trainer:
         self.parallel = parallel or DistContext(device=torch.device(cfg.train.device))
         self.robot = robot if isinstance(robot, RobotSpec) else RobotSpec.load(robot)
         self.ds = dataset if isinstance(dataset, AmpDataset) else load_dataset(dataset, self.robot)
+        self.ds = amp_window(self.ds, cfg.amp.history)
         self.dataset_path = None if isinstance(dataset, AmpDataset) else str(Path(dataset).resolve())
         self.out_dir = None if out_dir is None or not self.parallel.is_main else Path(out_dir)
         self.log = log or (lambda msg: None)
@@ -171,8 +172,7 @@ class Trainer:
         self.hd = ds.history * ds.feature_dim
         self.actor_critic = ActorCritic(env.obs_dim, env.value_obs_dim, env.num_actions, cfg.policy)
         self.ppo = PPO(self.actor_critic, env.num_envs, cfg.ppo, self.device, parallel=self.parallel)
-        self.amp = AMPTrainer(self.hd, S if self.disc_conditioned else 0, cfg.amp, self.device,
-                              parallel=self.parallel)
+        self.amp = self._new_discriminator()
         self.disc_updates = t.disc_updates or cfg.ppo.num_learning_epochs * cfg.ppo.num_mini_batches
         self.reward = RewardTable(cfg.reward, env.robot_weight,
                                   self._air_time_targets() if cfg.reward.air_time.weight else None)
@@ -193,6 +193,37 @@ class Trainer:
         self.value_obs: torch.Tensor | None = None
 
     # ------------------------------------------------------------------ pieces
+    def _new_discriminator(self) -> AMPTrainer:
+        """A new discriminator (networks, normaliser, optimiser, replay buffer) for windows of ``self.hd`` values."""
+        cond = self.ds.num_skills if self.disc_conditioned else 0
+        return AMPTrainer(self.hd, cond, self.cfg.amp, self.device, parallel=self.parallel)
+
+    def restart_discriminator(self) -> None:
+        """``amp.restart_iteration``: a new discriminator on windows of ``amp.restart_history`` steps (0: the
+        current window), the reference loaders and the env's windows rebuilt for it, and new episodes in every
+        env; the policy, value function, their optimiser and the learning rate go on. ``amp.history`` becomes
+        the new window, so the checkpoints from here on describe the discriminator they hold."""
+        a = self.cfg.amp
+        history = a.restart_history or self.ds.history
+        before = self.ds.history
+        self.ds = amp_window(self.ds, history)
+        a.history = self.ds.history
+        for name in ("ref_loader", "rsi_loader"):  # same draws as before, from the rebuilt windows
+            old = getattr(self, name)
+            new = AmpLoader(self.ds)
+            new.rng.bit_generator.state = old.rng.bit_generator.state
+            setattr(self, name, new)
+        uses_reference = self.env.reference is not None
+        self.env.set_amp_history(self.ds.history, self.rsi_loader if uses_reference else None)
+        self.hd = self.ds.history * self.ds.feature_dim
+        self.amp = self._new_discriminator()
+        distributed.broadcast_module(self.amp.discriminator, self.parallel)
+        T, N = self.cfg.ppo.num_steps_per_env, self.env.num_envs
+        self.amp_rollout = torch.zeros(T, N, self.env.amp_obs_dim, device=self.device)
+        self.obs = self.value_obs = None  # the next rollout starts with env.reset()
+        self.log(f"iteration {self.iteration}: a new discriminator on {self.ds.history}-step windows "
+                 f"(was {before}; amp.restart_iteration)")
+
     def _air_time_targets(self) -> torch.Tensor:
         """Per skill id: the swing duration (s) the air-time term asks for: ``reward.air_time.target``, or
         (0) the skill's mean reference swing duration from the dataset's foot contacts."""
@@ -448,6 +479,10 @@ class Trainer:
         discriminator, its input normaliser, optimiser and replay buffer start new, so the dataset may have
         another AMP window (``history``) or feature layout than the checkpoint's.
         """
+        restart = self.cfg.amp.restart_iteration
+        if 0 < restart < int(ck["iteration"]):
+            raise ConfigError(f"amp.restart_iteration {restart} is before the checkpoint's iteration {ck['iteration']}: "
+                              "the discriminator restart would never happen")
         try:
             self._load_shared(ck, discriminator=not fresh_discriminator)
         except RuntimeError as e:  # load_state_dict: other layer sizes
@@ -568,6 +603,8 @@ class Trainer:
         start_wall = time.perf_counter()
         try:
             while self.iteration < t_cfg.iterations:
+                if self.cfg.amp.restart_iteration and self.iteration == self.cfg.amp.restart_iteration:
+                    self.restart_discriminator()
                 try:
                     stats = self.train_iteration()
                 except PhysicsError as e:

@@ -67,6 +67,14 @@ class AMPConfig:
     mismatched_negatives: bool = False  # reference windows with a wrong one-hot as extra -1 targets
     mismatch_weight: float = 0.5  # w_mis, share of the negative loss taken by mismatched samples
     replay_capacity: int = 200_000
+    # the window the discriminator judges, in control steps: 0 = the dataset's packed ``history``; another
+    # length rebuilds the windows from the dataset's feature rows (AmpDataset.with_history)
+    history: int = 0
+    # > 0: at this iteration the discriminator starts anew (networks, normaliser, optimiser and replay buffer)
+    # on windows of ``restart_history`` steps (0 = the current window) and every env starts a new episode;
+    # the policy and value side go on. The checkpoints from then on store ``history = restart_history``.
+    restart_iteration: int = 0
+    restart_history: int = 0
 
 
 class Discriminator(nn.Module):

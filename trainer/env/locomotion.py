@@ -285,6 +285,20 @@ class LocomotionEnv:
         """Current ``(obs, value_obs)`` without stepping."""
         return self.arrays.torch(self._policy_obs()), self.arrays.torch(self._value_obs())
 
+    def set_amp_history(self, history: int, reference: Any = None) -> None:
+        """Discriminator windows of ``history`` control steps from now on (a discriminator restart on another
+        window, ``amp.restart_history``), with ``reference`` (when given) the loader of the dataset with that
+        window for RSI states. The windows start empty: call :meth:`reset` before the next step."""
+        self.amp_history = int(history)
+        if reference is not None:
+            if self.backend != "mujoco" and getattr(reference, "backend", "numpy") != "torch":
+                reference = _device_loader(reference, self.physics.device)
+            self.reference = reference
+        self.amp_obs_dim = self.amp_history * self.feature_spec.dim + self.num_skills
+        ph = self.physics
+        self.amp_hist = self.xp.zeros((self.num_envs, self.amp_history, self.feature_spec.dim), dtype=ph.dtype,
+                                      device=ph.device)
+
     def amp_observation(self) -> Any:
         """Current discriminator windows ``(N, H*D + S)`` (float64 numpy; float32 torch on the warp backend)."""
         return amp_observation(self.amp_hist, self.skill, self.num_skills)

@@ -12,7 +12,7 @@ from motionkit.errors import MotionkitError
 from motionkit.robot import RobotSpec
 from trainer import checkpoint
 from trainer.config import TrainConfig
-from trainer.data import load_dataset
+from trainer.data import amp_window, load_dataset
 from trainer.env import LocomotionEnv
 from trainer.algorithms.networks import ActorCritic
 
@@ -78,7 +78,7 @@ def load_eval_dataset(policy: LoadedPolicy, dataset: str | Path | AmpDataset | N
     if list(ds.skill_names) != policy.skill_names:
         raise MotionkitError(f"dataset skills {list(ds.skill_names)} differ from the checkpoint's "
                              f"{policy.skill_names}", ds.path)
-    return ds
+    return amp_window(ds, policy.cfg.amp.history)  # the discriminator's window (amp.history) in the env
 
 
 def make_env(policy: LoadedPolicy, ds: AmpDataset | None, num_envs: int, *, dr: bool, seed: int,
