@@ -38,3 +38,15 @@ def test_retarget_help_lists_robots_skeletons_and_out_default():
     for name in ("g1", "bhl", "cassie", "digit", "sfu", "bandai"):
         assert name in text
     assert "default: ./processed" in text
+
+
+def test_parallel_workers_report_each_clip_once(tmp_path):
+    """--workers 2: every clip appears once in the summary, as written (the pool's results carry copies of the
+    jobs; matching them by identity listed every clip a second time as "not tried")."""
+    bvh = str(raw_mocap_dir() / "sfu" / "0005_Walking001.bvh")
+    p = _motionkit("retarget", bvh, "--robot", "bhl,cassie", "--workers", "2", "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    rows = [ln for ln in p.stdout.splitlines() if "sfu_0005_walking001" in ln]
+    assert len(rows) == 2 and all(" ok " in r for r in rows), p.stdout
+    assert "not tried" not in p.stdout
+    assert sorted(f.parent.name for f in tmp_path.rglob("*.h5")) == ["bhl", "cassie"]

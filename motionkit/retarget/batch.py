@@ -11,11 +11,12 @@ are "not tried"); the caller exits non-zero if any failed.
 
 from __future__ import annotations
 
+
 import multiprocessing as mp
 import re
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -230,6 +231,7 @@ def run(jobs: list[Job], solver: str = "mink", fps: float | None = None, force: 
                     if res.status == "disk full":
                         pool.terminate()
                         break
-    done = {id(r.job) for r in results}
-    results += [JobResult(j, "not tried") for j in jobs if id(j) not in done]
-    return results
+    # both paths deliver results in job order (imap keeps it) and stop only early: the rest were not tried.
+    # (The pool's results carry unpickled copies of the jobs, so the caller's own Job objects go back in.)
+    results = [replace(r, job=j) for r, j in zip(results, jobs)]
+    return results + [JobResult(j, "not tried") for j in jobs[len(results):]]
