@@ -334,6 +334,37 @@ def extract_keypoints(motion: Motion, skel: SkeletonMap) -> Keypoints:
     return Keypoints(names=names, pos=pos, fps=motion.fps, source=motion.path, skeleton=skel.name, rot=rot)
 
 
+def recorded_name(skel: SkeletonMap) -> str:
+    """What a clip records as its ``skeleton``: a built-in map's name, else the map file's path (relative to the
+    project root when inside it, else absolute), so that ``validate`` and ``view`` find a user's map again."""
+    from motionkit.paths import PROJECT_ROOT
+
+    if skel.path is None:
+        return skel.name
+    p = Path(skel.path).resolve()
+    if p.parent == Path(skeletons_dir()).resolve():
+        return skel.name
+    try:
+        return str(p.relative_to(PROJECT_ROOT))
+    except ValueError:
+        return str(p)
+
+
+def recorded_map(recorded: str) -> str | Path | None:
+    """A clip's recorded ``skeleton`` as :func:`load_motion` takes it: None for none recorded (detect from the
+    joint names), a built-in name as is, a map file's path as written or else relative to the project root."""
+    from motionkit.paths import PROJECT_ROOT
+
+    if not recorded:
+        return None
+    if not (recorded.endswith(".toml") or "/" in recorded or "\\" in recorded):
+        return recorded
+    p = Path(recorded)
+    if not p.is_file() and not p.is_absolute() and (PROJECT_ROOT / p).is_file():
+        return PROJECT_ROOT / p
+    return p
+
+
 def load_motion(
     path: str | Path,
     skeleton: str | Path | None = None,

@@ -75,14 +75,14 @@ def load_source(clip: RobotClip) -> SourceStyle | None:
     when the clip records no source or the file is not there."""
     from motionkit.retarget.post import resample_linear
     from motionkit.retarget.targets import prepare_human
-    from motionkit.skeleton import extract_keypoints, load_motion
+    from motionkit.skeleton import extract_keypoints, load_motion, recorded_map
 
     if not clip.source_path:
         return None
     path = source_path(clip.source_path)
     if not path.is_file():
         return None
-    motion, skel = load_motion(path, clip.skeleton or None)
+    motion, skel = load_motion(path, recorded_map(clip.skeleton))
     frames = list(getattr(clip, "source_frames", []) or [])
     if len(frames) == 2:
         motion = motion.slice(int(frames[0]), int(frames[1]))

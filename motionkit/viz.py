@@ -177,9 +177,9 @@ def source_skeleton(bvh: Path, clip: RobotClip) -> tuple[dict[str, np.ndarray], 
     retargeting does (prepare_human, times ``solver_settings['scale']``), and the bones."""
     from motionkit.retarget.post import resample_linear
     from motionkit.retarget.targets import KEYPOINT_PARENT, prepare_human
-    from motionkit.skeleton import extract_keypoints, load_motion
+    from motionkit.skeleton import extract_keypoints, load_motion, recorded_map
 
-    motion, skel = load_motion(bvh, clip.skeleton or None)
+    motion, skel = load_motion(bvh, recorded_map(clip.skeleton))
     human = prepare_human(extract_keypoints(motion, skel))
     scale = float(clip.solver_settings.get("scale", 1.0))
     pts = {k: resample_linear(p * scale, human.fps, clip.fps) for k, p in human.points.items()}

@@ -77,3 +77,26 @@ def test_validate_reports_the_figures(clips):
     assert set(d["style"]) == {"swing_clearance", "swing_lift", "torso_pitch", "knee_flexion"}
     assert d["style"]["knee_flexion"]["left"]["human"]["range"] > 0.8  # a walking knee bends > 45 deg
     assert evaluate_clip(clip, spec).style == {}  # without a source: no figures
+
+
+def test_a_users_skeleton_map_is_found_again_for_the_style_figures(tmp_path):
+    """A clip retargeted with --skeleton FILE.toml (a map outside motionkit/skeletons) records the file's path,
+    so validate's style figures (and view's source skeleton) read the source through the same map; a
+    built-in map is recorded by name."""
+    import shutil
+
+    from motionkit.paths import PROJECT_ROOT
+
+    user_map = tmp_path / "maps" / "bandai_acme.toml"
+    user_map.parent.mkdir()
+    shutil.copy(PROJECT_ROOT / "benchmarks" / "heldout" / "bandai_acme.toml", user_map)
+    spec = RobotSpec.load("bhl")
+    bvh = raw_mocap_dir() / "bandai" / "dataset-2_walk_normal_001.bvh"
+    clip, _ = retarget_clip(bvh, spec, skeleton=str(user_map), frames=(0, 120))
+    assert clip.skeleton == str(user_map.resolve())
+    source = load_source(clip)
+    assert source is not None and source.knee_flexion.shape == (clip.num_frames, 2)
+    summary = style_summary(style_figures(clip, spec, source))
+    assert summary["clearance_ratio"] is not None and summary["knee_range_diff"] is not None
+    built_in, _ = retarget_clip(bvh, spec, skeleton="bandai", frames=(0, 120))
+    assert built_in.skeleton == "bandai"

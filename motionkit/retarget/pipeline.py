@@ -37,8 +37,9 @@ class RetargetStats:
 
 
 def load_keypoints(bvh: Path, skeleton: str | None, frames: tuple[int, int] | None = None):
-    """Read a BVH with its skeleton map and return (keypoints, skeleton name)."""
-    from motionkit.skeleton import extract_keypoints, load_motion
+    """Read a BVH with its skeleton map and return (keypoints, the skeleton as the clip records it: a built-in
+    map's name or a user's map file's path, :func:`motionkit.skeleton.recorded_name`)."""
+    from motionkit.skeleton import extract_keypoints, load_motion, recorded_name
 
     motion, skel = load_motion(bvh, skeleton)
     if frames is not None:
@@ -46,7 +47,7 @@ def load_keypoints(bvh: Path, skeleton: str | None, frames: tuple[int, int] | No
         if end > motion.num_frames:
             raise MotionkitError(f"frame range [{start}, {end}) exceeds the clip's {motion.num_frames} frames", bvh)
         motion = motion.slice(start, end)
-    return extract_keypoints(motion, skel), skel.name
+    return extract_keypoints(motion, skel), recorded_name(skel)
 
 
 def _portable_path(path: Path) -> str:
