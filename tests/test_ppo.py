@@ -338,4 +338,4 @@ def test_max_noise_std_bounds_the_exploration_noise():
                                                  max_noise_std=0.1))
     assert torch.allclose(low.std, torch.full((2,), 0.05))
     low.distribution(obs).log_prob(torch.ones(5, 2)).sum().backward()
-    assert torch.all(low.log_std.grad != 0) and math.isclose(float(low.log_std[0].exp()), 0.05, rel_tol=1e-6)
+    assert torch.all(low.log_std.grad != 0) and math.isclose(float(low.log_std[0].detach().exp()), 0.05, rel_tol=1e-6)
